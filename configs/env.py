@@ -1,0 +1,158 @@
+"""Environment settings of the Go2 legged env: one source of truth for every paper value.
+
+Tables cited are the MBC paper's appendix: "Reward Functions", "Robot Domain Randomizations",
+"PPO Parameters in Blind Policy Training" (control rates) and the Experiment Setup section.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from configs.terrain import HeightMapCfg, HeightNoiseCfg, PerceptionFailureCfg, TerrainCfg
+
+JOINT_NAMES = [f"{leg}_{part}_joint" for leg in ("FL", "FR", "RL", "RR") for part in ("hip", "thigh", "calf")]
+
+
+@dataclass
+class SimCfg:
+    xml: str = "resources/robots/go2/go2.xml"
+    dt: float = 0.005  # PD at 200 Hz (table "PPO Parameters in Blind Policy Training")
+    decimation: int = 4  # policy at 50 Hz (same table)
+    solver_iterations: int = 10
+    ls_iterations: int = 20
+    nconmax: int = 48  # contacts per world; raise if the env reports a contact overflow
+    njmax: int = 160  # constraint rows per world; raise if the env reports an nefc overflow
+    fault_check_interval: int = 50  # policy steps between (host-synchronising) overflow checks
+    use_cuda_graph: bool = True  # capture the decimation loop on CUDA devices
+
+
+@dataclass
+class ControlCfg:
+    # legged_gym-style Go2 default pose (shared/reference/go2_facts.md): hip 0, thigh 0.8 / 1.0, calf -1.5
+    default_joint_pos: tuple[float, ...] = (0.0, 0.8, -1.5, 0.0, 0.8, -1.5, 0.0, 1.0, -1.5, 0.0, 1.0, -1.5)
+    kp: float = 40.0  # the paper's deployment table lists Kp 40
+    kd: float = 1.0  # extreme-parkour's value with Kp 40; the paper's "Kd 40" is taken as a typo (DESIGN.md)
+    action_scale: float = 0.25
+    clip_actions: float = 10.0
+    torque_limits: tuple[float, ...] = (23.7, 23.7, 45.43) * 4  # hip, thigh, knee (go2_facts.md)
+
+
+@dataclass
+class InitStateCfg:
+    base_height: float = 0.34  # spawn height above the tile's spawn point (falls ~4 cm onto its feet)
+    spawn_xy_range: float = 0.5  # m, uniform offset from the tile centre, inside its flat platform
+    joint_pos_range: tuple[float, float] = (0.5, 1.5)  # x default ("Robot Domain Randomizations")
+
+
+@dataclass
+class CommandsCfg:
+    resampling_time: float = 10.0  # s
+    heading_command: bool = True  # yaw rate from a heading error (legged_gym)
+    heading_stiffness: float = 0.5
+    lin_vel_x: tuple[float, float] = (-0.5, 1.2)  # the paper evaluates at 1 m/s forward
+    lin_vel_y: tuple[float, float] = (0.0, 0.0)  # the paper trains no lateral command
+    ang_vel_yaw: tuple[float, float] = (-1.0, 1.0)
+    heading: tuple[float, float] = (-3.14159, 3.14159)
+    small_command_threshold: float = 0.2  # commands below this are zeroed (teaches standing)
+
+
+@dataclass
+class ObsScales:
+    lin_vel: float = 2.0
+    ang_vel: float = 0.25
+    joint_pos: float = 1.0
+    joint_vel: float = 0.05
+    command_lin: float = 2.0
+    command_yaw: float = 0.25
+
+
+@dataclass
+class ObsNoiseCfg:
+    enabled: bool = True
+    # uniform noise half-widths on the unscaled quantities (legged_gym's defaults)
+    ang_vel: float = 0.2
+    gravity: float = 0.05
+    joint_pos: float = 0.01
+    joint_vel: float = 1.5
+
+
+@dataclass
+class ObsCfg:
+    history_length: int = 10  # proprio frames in proprio_history (ROA history encoder input)
+    clip: float = 100.0
+    scales: ObsScales = field(default_factory=ObsScales)
+    noise: ObsNoiseCfg = field(default_factory=ObsNoiseCfg)
+
+
+@dataclass
+class RewardScales:
+    """Weights from the table "Reward Functions"; each term is weight * value * policy dt."""
+
+    tracking_lin_vel: float = 1.5
+    tracking_ang_vel: float = 0.5
+    lin_vel_z: float = -1.0  # listed twice in the table (task and regularisation): counted once
+    ang_vel_xy: float = -0.1  # listed twice in the table: counted once
+    orientation: float = -0.7
+    dof_acc: float = -1.5e-7
+    collision: float = -20.0
+    action_rate: float = -0.11
+    delta_torques: float = -1.0e-7
+    torques: float = -1.0e-5
+    hip_pos: float = -0.8
+    dof_error: float = -0.04
+    feet_stumble: float = -2.0
+    termination: float = -5.0
+    dof_pos_limits: float = -13.0
+
+
+@dataclass
+class RewardCfg:
+    scales: RewardScales = field(default_factory=RewardScales)
+    tracking_sigma: float = 0.25  # the table's sigma
+    soft_dof_pos_limit: float = 0.9  # fraction of the joint range counted as "inside"
+    collision_force_threshold: float = 0.1  # N: a base/head contact counts above this
+    stumble_ratio: float = 4.0  # |F_hor| > 4 |F_ver| ("Feet Stumble")
+    only_positive_rewards: bool = False
+
+
+@dataclass
+class TerminationCfg:
+    max_roll: float = 1.3  # rad: the paper's failure rule (Table "Comparison" caption)
+    max_pitch: float = 1.3
+    base_contact: bool = True
+    base_contact_force: float = 1.0  # N
+    episode_length_s: float = 20.0
+
+
+@dataclass
+class RandomizationCfg:
+    """Ranges from the table "Robot Domain Randomizations", sampled per env at every reset."""
+
+    enabled: bool = True
+    added_mass: tuple[float, float] = (0.0, 3.0)  # kg ("[0, 3] x default kg": read as 0..3 kg added)
+    com_offset: tuple[float, float] = (-0.2, 0.2)  # the table's "[-0.2, 0.2] x default m", read as x0.1 m (DESIGN.md)
+    com_offset_scale: float = 0.1  # m per unit of com_offset
+    friction: tuple[float, float] = (0.6, 2.0)
+    motor_strength: tuple[float, float] = (0.8, 1.2)
+    kp_factor: tuple[float, float] = (0.8, 1.2)
+    kd_factor: tuple[float, float] = (0.8, 1.2)
+    max_delay_s: float = 0.020  # "System Delay [0, 20] ms", in physics steps
+    push_interval_s: float = 8.0
+    push_vel_xy: float = 0.5  # m/s
+
+
+@dataclass
+class LeggedEnvCfg:
+    sim: SimCfg = field(default_factory=SimCfg)
+    control: ControlCfg = field(default_factory=ControlCfg)
+    init_state: InitStateCfg = field(default_factory=InitStateCfg)
+    commands: CommandsCfg = field(default_factory=CommandsCfg)
+    obs: ObsCfg = field(default_factory=ObsCfg)
+    rewards: RewardCfg = field(default_factory=RewardCfg)
+    termination: TerminationCfg = field(default_factory=TerminationCfg)
+    randomization: RandomizationCfg = field(default_factory=RandomizationCfg)
+    terrain: TerrainCfg = field(default_factory=TerrainCfg)
+    heightmap: HeightMapCfg = field(default_factory=HeightMapCfg)
+    heightmap_noise: HeightNoiseCfg = field(default_factory=HeightNoiseCfg)
+    perception_failure: PerceptionFailureCfg = field(default_factory=PerceptionFailureCfg)
+    seed: int = 0

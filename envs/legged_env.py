@@ -1,0 +1,327 @@
+"""The batched Go2 environment on MuJoCo-Warp: an rsl-rl `VecEnv` with the observation groups
+`proprio`, `proprio_history`, `privileged` and `heightmap` (docs/DESIGN.md).
+
+One `step()` is: actions -> PD targets -> `decimation` captured physics sub-steps -> robot state
+-> commands, pushes -> terminations -> rewards -> resets -> observations. Everything is a torch
+tensor on `device`, no Python loop runs over envs, and nothing is read back to the host except
+the periodic overflow check (`cfg.sim.fault_check_interval`).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import torch
+import warp as wp
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from configs.env import JOINT_NAMES, LeggedEnvCfg
+from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler
+from envs.randomization import NUM_ENV_PARAMS, DomainRandomizer
+from envs.rewards import RewardManager, RewardState
+from envs.rotations import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, wrap_to_pi, yaw_quat
+from envs.sim import Simulator
+from envs.terrain import Terrain, TerrainCurriculum
+
+PROPRIO_DIM = 45
+PRIV_LIN_VEL = slice(0, 3)
+PRIV_ENV = slice(3, 3 + NUM_ENV_PARAMS)
+FEET = ("FL", "FR", "RL", "RR")
+
+
+class LeggedEnv(VecEnv):
+    def __init__(self, cfg: LeggedEnvCfg, num_envs: int, device: str = "cpu"):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        wp.config.quiet = True
+        wp.init()
+        self.cfg = cfg
+        self.num_envs = num_envs
+        self.num_actions = len(JOINT_NAMES)
+        self.device = torch.device(device)
+        self.rng = torch.Generator(device=self.device).manual_seed(cfg.seed)
+        self.dt = cfg.sim.dt * cfg.sim.decimation
+        self.max_episode_length = int(math.ceil(cfg.termination.episode_length_s / self.dt))
+
+        self.terrain = Terrain(cfg.terrain)
+        spec = mujoco.MjSpec.from_file(cfg.sim.xml)
+        self.terrain.add_to_spec(spec)
+        self.mj_model = spec.compile()
+        self.sim = Simulator(self.mj_model, num_envs, device, cfg.sim, cfg.control)
+        self._init_model_indices()
+        self.randomizer = DomainRandomizer(cfg.randomization, cfg.control, self.sim, self.base_body,
+                                           self.terrain_geom, self.rng)
+        self.curriculum = TerrainCurriculum(self.terrain, num_envs, self.device, generator=self.rng)
+        sampler = TerrainHeightSampler(self.terrain, self.device)
+        self.heightmap_sensor = HeightMapSensor(cfg.heightmap, sampler, num_envs, self.device,
+                                                noise=cfg.heightmap_noise, dt=self.dt, generator=self.rng)
+        self.perception = PerceptionFailure(cfg.perception_failure, num_envs, self.device, generator=self.rng)
+        self.rewards = RewardManager(cfg.rewards, self.dt, num_envs, self.device)
+        self._init_buffers()
+        self._init_spaces()
+        self.reset()
+
+    # --- set-up -------------------------------------------------------------------------------
+    def _init_model_indices(self) -> None:
+        m = self.mj_model
+        names = [m.joint(m.actuator_trnid[i, 0]).name for i in range(m.nu)]
+        if names != JOINT_NAMES:
+            raise ValueError(f"actuator order {names} differs from the expected {JOINT_NAMES}")
+        self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base")
+        self.terrain_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
+        if self.terrain_geom < 0:
+            raise ValueError("the terrain must add a geom named 'terrain' (envs/terrain.py)")
+        adr = {m.sensor(i).name: int(m.sensor_adr[i]) for i in range(m.nsensor)}
+        self.foot_force_adr = [adr[f"{f}_foot_force"] for f in FEET]
+        self.base_force_adr, self.head_force_adr = adr["base_force"], adr["head_force"]
+        ranges = torch.tensor(m.jnt_range[1:1 + self.num_actions], dtype=torch.float32, device=self.device)
+        mid, half = ranges.mean(dim=1), 0.5 * (ranges[:, 1] - ranges[:, 0])
+        k = self.cfg.rewards.soft_dof_pos_limit
+        self.soft_joint_limits = torch.stack([mid - k * half, mid + k * half], dim=1)
+
+    def _init_buffers(self) -> None:
+        n, a, dev = self.num_envs, self.num_actions, self.device
+        f32 = dict(device=dev, dtype=torch.float32)
+        self.default_joint_pos = torch.tensor(self.cfg.control.default_joint_pos, **f32)
+        self.actions = torch.zeros(n, a, **f32)
+        self.last_actions = torch.zeros(n, a, **f32)
+        self.last_joint_vel = torch.zeros(n, a, **f32)
+        self.last_torques = torch.zeros(n, a, **f32)
+        self.commands = torch.zeros(n, 3, **f32)
+        self.heading_target = torch.zeros(n, **f32)
+        self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
+        self.reset_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.time_out_buf = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.terminated = torch.zeros(n, dtype=torch.bool, device=dev)
+        self.origins = torch.zeros(n, 3, **f32)
+        self.history = torch.zeros(n, self.cfg.obs.history_length, PROPRIO_DIM, **f32)
+        self.nan_resets = torch.zeros((), dtype=torch.long, device=dev)
+        self.gravity_world = torch.tensor([[0.0, 0.0, -1.0]], **f32).expand(n, 3)
+        self._step_count = 0
+        self._resample_every = max(1, int(round(self.cfg.commands.resampling_time / self.dt)))
+        self._push_every = max(1, int(round(self.cfg.randomization.push_interval_s / self.dt)))
+        self.extras: dict = {}
+
+    def _init_spaces(self) -> None:
+        groups = {k: v.shape[1:] for k, v in self._compute_observations().items()}
+        box = lambda shape: gym.spaces.Box(-np.inf, np.inf, shape=tuple(shape), dtype=np.float32)  # noqa: E731
+        self.single_observation_space = gym.spaces.Dict({k: box(s) for k, s in groups.items()})
+        clip = self.cfg.control.clip_actions
+        self.single_action_space = gym.spaces.Box(-clip, clip, shape=(self.num_actions,), dtype=np.float32)
+
+    # --- robot state views ------------------------------------------------------------------
+    def _refresh_state(self) -> None:
+        qpos, qvel = self.sim.qpos, self.sim.qvel
+        self.base_pos = qpos[:, 0:3]
+        self.base_quat = qpos[:, 3:7]
+        self.joint_pos = qpos[:, 7:7 + self.num_actions]
+        self.joint_vel = qvel[:, 6:6 + self.num_actions]
+        self.base_lin_vel = quat_rotate_inverse(self.base_quat, qvel[:, 0:3])  # free joint: world linear vel
+        self.base_ang_vel = qvel[:, 3:6]  # free joint: angular velocity already in the body frame
+        self.projected_gravity = quat_rotate_inverse(self.base_quat, self.gravity_world)
+        self.roll, self.pitch, self.yaw = roll_pitch_yaw(self.base_quat)
+        sd = self.sim.sensordata
+        self.foot_forces = torch.stack([sd[:, i:i + 3] for i in self.foot_force_adr], dim=1)
+        self.base_force = sd[:, self.base_force_adr:self.base_force_adr + 3]
+        self.head_force = sd[:, self.head_force_adr:self.head_force_adr + 3]
+
+    # --- VecEnv API ---------------------------------------------------------------------------
+    def get_observations(self) -> TensorDict:
+        return self.obs
+
+    def reset(self) -> TensorDict:
+        self.reset_idx(torch.arange(self.num_envs, device=self.device))
+        self.sim.forward()
+        self._refresh_state()
+        self.obs = self._compute_observations()
+        return self.obs
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        if actions.shape != (self.num_envs, self.num_actions):
+            raise ValueError(f"actions must be [{self.num_envs}, {self.num_actions}], got {list(actions.shape)}")
+        clip = self.cfg.control.clip_actions
+        self.actions = torch.clamp(actions.to(self.device, torch.float32), -clip, clip)
+        self.sim.target_prev.copy_(self.sim.target_new)
+        self.sim.target_new.copy_(self.default_joint_pos + self.cfg.control.action_scale * self.actions)
+        self.sim.step()
+        self._step_count += 1
+        self.episode_length_buf += 1
+        self._refresh_state()
+
+        self._update_commands()
+        self._push_robots()
+        self._check_termination()
+        rewards = self.rewards.compute(self._reward_state())
+
+        self.extras = {"time_outs": self.time_out_buf.clone(), "log": {}}
+        env_ids = self.reset_buf.nonzero(as_tuple=False).flatten()
+        if len(env_ids) > 0:
+            self.extras["log"].update(self.rewards.episode_log(env_ids, self.cfg.termination.episode_length_s))
+            self.reset_idx(env_ids)
+            self._refresh_state()
+        self.extras["log"]["/Curriculum/terrain_level"] = self.curriculum.mean_level()
+        self.extras["log"]["/Faults/nan_resets"] = self.nan_resets.float()
+        self._check_faults()
+
+        self.last_actions.copy_(self.actions)
+        self.last_joint_vel.copy_(self.joint_vel)
+        self.last_torques.copy_(self.sim.torques)
+        self.obs = self._compute_observations()
+        return self.obs, rewards, self.reset_buf.clone(), self.extras
+
+    # --- per-step logic -----------------------------------------------------------------------
+    def _update_commands(self) -> None:
+        due = (self.episode_length_buf % self._resample_every) == 0
+        self._resample_commands(due.nonzero(as_tuple=False).flatten())
+        if self.cfg.commands.heading_command:
+            err = wrap_to_pi(self.heading_target - self.yaw)
+            self.commands[:, 2] = torch.clamp(self.cfg.commands.heading_stiffness * err, -1.0, 1.0)
+
+    def _resample_commands(self, env_ids: torch.Tensor) -> None:
+        k = len(env_ids)
+        if k == 0:
+            return
+        c = self.cfg.commands
+        u = lambda lo_hi: lo_hi[0] + (lo_hi[1] - lo_hi[0]) * torch.rand(k, device=self.device, generator=self.rng)  # noqa: E731
+        self.commands[env_ids, 0] = u(c.lin_vel_x)
+        self.commands[env_ids, 1] = u(c.lin_vel_y)
+        self.commands[env_ids, 2] = u(c.ang_vel_yaw)
+        self.heading_target[env_ids] = u(c.heading)
+        small = torch.norm(self.commands[env_ids, :2], dim=1) < c.small_command_threshold
+        self.commands[env_ids, :2] *= (~small).float().unsqueeze(1)
+
+    def _push_robots(self) -> None:
+        if not self.cfg.randomization.enabled or self.cfg.randomization.push_vel_xy <= 0.0:
+            return
+        due = (self.episode_length_buf % self._push_every) == 0
+        kick = self.randomizer.push_velocity(self.num_envs) * due.float().unsqueeze(1)
+        self.sim.qvel[:, 0:2] += kick  # a velocity impulse on the base, legged_gym style
+
+    def _check_termination(self) -> None:
+        t = self.cfg.termination
+        fell = (torch.abs(self.roll) > t.max_roll) | (torch.abs(self.pitch) > t.max_pitch)
+        if t.base_contact:
+            fell |= torch.norm(self.base_force, dim=1) > t.base_contact_force
+        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+        self.terminated = fell & ~self.time_out_buf
+        self.reset_buf = fell | self.time_out_buf
+
+    def _reward_state(self) -> RewardState:
+        return RewardState(
+            base_lin_vel=self.base_lin_vel, base_ang_vel=self.base_ang_vel,
+            projected_gravity=self.projected_gravity, commands=self.commands,
+            joint_pos=self.joint_pos, joint_vel=self.joint_vel, last_joint_vel=self.last_joint_vel,
+            default_joint_pos=self.default_joint_pos, soft_joint_limits=self.soft_joint_limits,
+            actions=self.actions, last_actions=self.last_actions, torques=self.sim.torques,
+            last_torques=self.last_torques, foot_forces=self.foot_forces, base_force=self.base_force,
+            head_force=self.head_force, terminated=self.terminated, dt=self.dt,
+        )
+
+    def _check_faults(self) -> None:
+        """Reset worlds whose state went non-finite; report buffer overflows now and then."""
+        bad = ~(torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(self.sim.qvel).all(dim=1))
+        self.nan_resets += bad.sum()
+        bad_ids = bad.nonzero(as_tuple=False).flatten()
+        if len(bad_ids) > 0:
+            self.reset_idx(bad_ids)
+            self.reset_buf |= bad
+            self._refresh_state()
+        if self._step_count % self.cfg.sim.fault_check_interval == 0:
+            report = self.sim.overflow_report()
+            if report:
+                warnings.warn(report, RuntimeWarning, stacklevel=2)
+                self.extras["log"]["/Faults/overflow"] = torch.ones((), device=self.device)
+
+    # --- resets -------------------------------------------------------------------------------
+    def reset_idx(self, env_ids: torch.Tensor) -> None:
+        """Reset any subset of envs inside the batch: terrain level, state, randomization, buffers."""
+        k = len(env_ids)
+        if k == 0:
+            return
+        cur = self.curriculum
+        if self._step_count > 0:
+            walked = torch.norm(self.sim.qpos[env_ids, :2] - self.origins[env_ids, :2], dim=1)
+            commanded = torch.norm(self.commands[env_ids, :2], dim=1) * self.cfg.termination.episode_length_s * 0.5
+            self.origins[env_ids] = cur.update(env_ids, walked, commanded)
+        else:
+            self.origins[env_ids] = cur.origins(cur.levels[env_ids], cur.cols[env_ids])
+        self.sim.reset_worlds(env_ids)
+        self.randomizer.sample(env_ids)
+
+        rand = lambda *s: torch.rand(*s, device=self.device, generator=self.rng)  # noqa: E731
+        lo, hi = self.cfg.init_state.joint_pos_range
+        q = self.sim.qpos
+        spread = self.cfg.init_state.spawn_xy_range
+        q[env_ids, 0:2] = self.origins[env_ids, :2] + (2.0 * rand(k, 2) - 1.0) * spread
+        q[env_ids, 2] = self.origins[env_ids, 2] + self.cfg.init_state.base_height
+        q[env_ids, 3:7] = yaw_quat((2.0 * rand(k) - 1.0) * math.pi)
+        q[env_ids, 7:] = self.default_joint_pos * (lo + (hi - lo) * rand(k, self.num_actions))
+        q[env_ids, 7:] = torch.max(torch.min(q[env_ids, 7:], self.soft_joint_limits[:, 1]), self.soft_joint_limits[:, 0])
+        self.sim.qvel[env_ids] = 0.0
+        self.sim.target_new[env_ids] = q[env_ids, 7:]
+        self.sim.target_prev[env_ids] = q[env_ids, 7:]
+
+        self.actions[env_ids] = 0.0
+        self.last_actions[env_ids] = 0.0
+        self.last_joint_vel[env_ids] = 0.0
+        self.last_torques[env_ids] = 0.0
+        self.sim.torques[env_ids] = 0.0
+        self.sim.sensordata[env_ids] = 0.0
+        self.episode_length_buf[env_ids] = 0
+        self._resample_commands(env_ids)
+        self.heightmap_sensor.reset(env_ids)
+        self.perception.reset(env_ids)
+        self.history[env_ids] = 0.0  # refilled from the first frame in _compute_observations
+
+    # --- observations -------------------------------------------------------------------------
+    def _noise(self, shape: tuple[int, ...], level: float) -> torch.Tensor:
+        if not self.cfg.obs.noise.enabled or level == 0.0:
+            return torch.zeros(shape, device=self.device)
+        return (2.0 * torch.rand(shape, device=self.device, generator=self.rng) - 1.0) * level
+
+    def _proprio(self) -> torch.Tensor:
+        s, nz, n = self.cfg.obs.scales, self.cfg.obs.noise, self.num_envs
+        cmd_scale = torch.tensor([s.command_lin, s.command_lin, s.command_yaw], device=self.device)
+        return torch.cat([
+            (self.base_ang_vel + self._noise((n, 3), nz.ang_vel)) * s.ang_vel,
+            self.projected_gravity + self._noise((n, 3), nz.gravity),
+            self.commands * cmd_scale,
+            (self.joint_pos - self.default_joint_pos + self._noise((n, 12), nz.joint_pos)) * s.joint_pos,
+            (self.joint_vel + self._noise((n, 12), nz.joint_vel)) * s.joint_vel,
+            self.actions,
+        ], dim=1)
+
+    def _heightmap(self) -> torch.Tensor:
+        maps = self.heightmap_sensor.update(self.base_pos, self.yaw)  # noisy, refreshed at 10 Hz
+        return self.perception.apply(maps, self.episode_length_buf.float() * self.dt)
+
+    def _compute_observations(self) -> TensorDict:
+        clip = self.cfg.obs.clip
+        proprio = torch.clamp(self._proprio(), -clip, clip)
+        fresh = (self.episode_length_buf == 0).view(-1, 1, 1)
+        self.history = torch.where(fresh, proprio.unsqueeze(1).expand_as(self.history),
+                                   torch.cat([self.history[:, 1:], proprio.unsqueeze(1)], dim=1))
+        privileged = torch.cat([self.base_lin_vel * self.cfg.obs.scales.lin_vel, self.randomizer.env_params()], dim=1)
+        return TensorDict({
+            "proprio": proprio,
+            "proprio_history": self.history.flatten(1),
+            "privileged": privileged,
+            "heightmap": self._heightmap(),
+        }, batch_size=[self.num_envs], device=self.device)
+
+    # --- perception failure -------------------------------------------------------------------
+    def set_heightmap_available(self, mask: torch.Tensor) -> None:
+        """Per env: False switches the height map off (exactly zero) until switched back on."""
+        self.perception.set_available(mask.to(self.device, torch.bool))
+
+    # --- helpers for tests, play and eval -----------------------------------------------------
+    def base_xy_in_origin_frame(self) -> torch.Tensor:
+        return self.sim.qpos[:, :2] - self.origins[:, :2]
+
+    def world_velocity(self) -> torch.Tensor:
+        return quat_rotate(self.base_quat, self.base_lin_vel)

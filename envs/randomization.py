@@ -1,0 +1,82 @@
+"""Domain randomization (table "Robot Domain Randomizations"): sampled per env at every reset,
+written straight into the simulator's per-world model fields and PD buffers, and reported as
+the environment parameters e_t of the `privileged` observation group."""
+
+from __future__ import annotations
+
+import torch
+
+from configs.env import ControlCfg, RandomizationCfg
+from envs.sim import Simulator
+
+# Layout of e_t (docs/DESIGN.md): mass 1, CoM 3, friction 1, motor strength 12, Kp 1, Kd 1, delay 1.
+NUM_ENV_PARAMS = 20
+
+
+class DomainRandomizer:
+    def __init__(self, cfg: RandomizationCfg, control: ControlCfg, sim: Simulator, base_body: int,
+                 terrain_geom: int, generator: torch.Generator):
+        self.cfg = cfg
+        self.control = control
+        self.sim = sim
+        self.base_body = base_body
+        self.terrain_geom = terrain_geom
+        self.rng = generator
+        n, dev = sim.num_envs, sim.torch_device
+        self.added_mass = torch.zeros(n, device=dev)
+        self.com_offset = torch.zeros(n, 3, device=dev)
+        self.friction = torch.full((n,), float(sim.default_geom_friction[terrain_geom, 0]), device=dev)
+        self.motor_strength = torch.ones(n, sim.num_joints, device=dev)
+        self.kp_factor = torch.ones(n, device=dev)
+        self.kd_factor = torch.ones(n, device=dev)
+        self.delay_steps = torch.zeros(n, dtype=torch.int32, device=dev)
+        self.max_delay_steps = int(round(cfg.max_delay_s / sim.cfg.dt))
+
+    def _uniform(self, lo_hi: tuple[float, float], *shape: int) -> torch.Tensor:
+        lo, hi = lo_hi
+        return lo + (hi - lo) * torch.rand(*shape, device=self.sim.torch_device, generator=self.rng)
+
+    def sample(self, env_ids: torch.Tensor) -> None:
+        """Draw new parameters for `env_ids` and write them into the simulator."""
+        if not self.cfg.enabled:
+            return
+        k, c, sim = len(env_ids), self.cfg, self.sim
+        self.added_mass[env_ids] = self._uniform(c.added_mass, k)
+        self.com_offset[env_ids] = self._uniform(c.com_offset, k, 3) * c.com_offset_scale
+        self.friction[env_ids] = self._uniform(c.friction, k)
+        self.motor_strength[env_ids] = self._uniform(c.motor_strength, k, sim.num_joints)
+        self.kp_factor[env_ids] = self._uniform(c.kp_factor, k)
+        self.kd_factor[env_ids] = self._uniform(c.kd_factor, k)
+        self.delay_steps[env_ids] = torch.randint(0, self.max_delay_steps + 1, (k,), device=sim.torch_device,
+                                                  generator=self.rng, dtype=torch.int32)
+        self.apply(env_ids)
+
+    def apply(self, env_ids: torch.Tensor) -> None:
+        """Write the current parameters of `env_ids` into the per-world model and PD buffers."""
+        sim, b = self.sim, self.base_body
+        sim.body_mass[env_ids, b] = sim.default_body_mass[b] + self.added_mass[env_ids]
+        sim.body_ipos[env_ids, b] = sim.default_body_ipos[b] + self.com_offset[env_ids]
+        sim.geom_friction[env_ids, self.terrain_geom, 0] = self.friction[env_ids]
+        sim.motor_strength[env_ids] = self.motor_strength[env_ids]
+        sim.kp[env_ids] = self.control.kp * self.kp_factor[env_ids, None]
+        sim.kd[env_ids] = self.control.kd * self.kd_factor[env_ids, None]
+        sim.delay_steps[env_ids] = self.delay_steps[env_ids]
+
+    def env_params(self) -> torch.Tensor:
+        """e_t [N, 20]: the sampled parameters, scaled to order one."""
+        delay = self.delay_steps.float() / max(self.max_delay_steps, 1)
+        return torch.cat([
+            self.added_mass[:, None],
+            self.com_offset * 10.0,
+            self.friction[:, None],
+            self.motor_strength,
+            self.kp_factor[:, None],
+            self.kd_factor[:, None],
+            delay[:, None],
+        ], dim=1)
+
+    def push_velocity(self, num: int) -> torch.Tensor:
+        """Random xy velocity kicks of magnitude in [0, push_vel_xy] and random direction."""
+        speed = self._uniform((0.0, self.cfg.push_vel_xy), num)
+        angle = self._uniform((-torch.pi, torch.pi), num)
+        return torch.stack([speed * torch.cos(angle), speed * torch.sin(angle)], dim=1)

@@ -1,0 +1,142 @@
+"""The paper's reward terms (table "Reward Functions"), one `_reward_<name>` function each.
+
+Each function reads a `RewardState` (plain tensors, so a test can build one by hand) and returns
+the unscaled value per env; `RewardManager` multiplies by weight * policy dt and keeps the
+per-term episode sums that the runner logs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+
+from configs.env import RewardCfg
+
+
+@dataclass
+class RewardState:
+    base_lin_vel: torch.Tensor  # [N, 3] base frame
+    base_ang_vel: torch.Tensor  # [N, 3] base frame
+    projected_gravity: torch.Tensor  # [N, 3]
+    commands: torch.Tensor  # [N, 3] (v_x, v_y, yaw rate)
+    joint_pos: torch.Tensor  # [N, 12]
+    joint_vel: torch.Tensor  # [N, 12]
+    last_joint_vel: torch.Tensor  # [N, 12]
+    default_joint_pos: torch.Tensor  # [12]
+    soft_joint_limits: torch.Tensor  # [12, 2]
+    actions: torch.Tensor  # [N, 12]
+    last_actions: torch.Tensor  # [N, 12]
+    torques: torch.Tensor  # [N, 12]
+    last_torques: torch.Tensor  # [N, 12]
+    foot_forces: torch.Tensor  # [N, 4, 3] world frame
+    base_force: torch.Tensor  # [N, 3]
+    head_force: torch.Tensor  # [N, 3]
+    terminated: torch.Tensor  # [N] bool, failures only (not time-outs)
+    dt: float  # policy step, s
+
+
+HIP_JOINTS = [0, 3, 6, 9]
+
+
+def _reward_tracking_lin_vel(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    err = torch.sum(torch.square(s.commands[:, :2] - s.base_lin_vel[:, :2]), dim=1)
+    return torch.exp(-err / (2.0 * cfg.tracking_sigma))  # the table's exp(-|.|^2 / 2 sigma)
+
+
+def _reward_tracking_ang_vel(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    err = torch.square(s.commands[:, 2] - s.base_ang_vel[:, 2])
+    return torch.exp(-err / cfg.tracking_sigma)
+
+
+def _reward_lin_vel_z(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.square(s.base_lin_vel[:, 2])
+
+
+def _reward_ang_vel_xy(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.sum(torch.square(s.base_ang_vel[:, :2]), dim=1)
+
+
+def _reward_orientation(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    # |g|^2 of the full projected gravity is always 1: the tilt lives in its xy part.
+    return torch.sum(torch.square(s.projected_gravity[:, :2]), dim=1)
+
+
+def _reward_dof_acc(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.sum(torch.square((s.joint_vel - s.last_joint_vel) / s.dt), dim=1)
+
+
+def _reward_collision(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    # Bodies in contact (base, head), not newtons: -20 x N would swamp every other term.
+    base = torch.norm(s.base_force, dim=1) > cfg.collision_force_threshold
+    head = torch.norm(s.head_force, dim=1) > cfg.collision_force_threshold
+    return base.float() + head.float()
+
+
+def _reward_action_rate(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.sum(torch.square(s.actions - s.last_actions), dim=1)
+
+
+def _reward_delta_torques(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.sum(torch.square(s.torques - s.last_torques), dim=1)
+
+
+def _reward_torques(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.sum(torch.square(s.torques), dim=1)
+
+
+def _reward_hip_pos(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    hips = s.joint_pos[:, HIP_JOINTS] - s.default_joint_pos[HIP_JOINTS]
+    return torch.sum(torch.square(hips), dim=1)
+
+
+def _reward_dof_error(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return torch.sum(torch.square(s.joint_pos - s.default_joint_pos), dim=1)
+
+
+def _reward_feet_stumble(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    horizontal = torch.norm(s.foot_forces[:, :, :2], dim=2)
+    vertical = torch.abs(s.foot_forces[:, :, 2])
+    return torch.any(horizontal > cfg.stumble_ratio * vertical, dim=1).float()
+
+
+def _reward_termination(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    return s.terminated.float()
+
+
+def _reward_dof_pos_limits(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    below = (s.soft_joint_limits[:, 0] - s.joint_pos).clamp(min=0.0)
+    above = (s.joint_pos - s.soft_joint_limits[:, 1]).clamp(min=0.0)
+    return torch.sum(below + above, dim=1)
+
+
+class RewardManager:
+    """Sums the non-zero terms of `cfg.scales`, each times weight * dt, and keeps episode sums."""
+
+    def __init__(self, cfg: RewardCfg, dt: float, num_envs: int, device: torch.device):
+        self.cfg = cfg
+        self.dt = dt
+        self.scales = {name: w * dt for name, w in asdict(cfg.scales).items() if w != 0.0}
+        missing = [n for n in self.scales if f"_reward_{n}" not in globals()]
+        if missing:
+            raise KeyError(f"reward weights without a _reward_<name> function: {missing}")
+        self.functions = {n: globals()[f"_reward_{n}"] for n in self.scales}
+        self.episode_sums = {n: torch.zeros(num_envs, device=device) for n in self.scales}
+
+    def compute(self, s: RewardState) -> torch.Tensor:
+        total = torch.zeros(s.actions.shape[0], device=s.actions.device)
+        for name, fn in self.functions.items():
+            term = fn(s, self.cfg) * self.scales[name]
+            total += term
+            self.episode_sums[name] += term
+        if self.cfg.only_positive_rewards:
+            total.clamp_(min=0.0)
+        return total
+
+    def episode_log(self, env_ids: torch.Tensor, episode_length_s: float) -> dict[str, torch.Tensor]:
+        """Mean per-second episode sums of the finished envs, then zero them."""
+        log = {}
+        for name, sums in self.episode_sums.items():
+            log[f"/Episode_Reward/{name}"] = torch.mean(sums[env_ids]) / episode_length_s
+            sums[env_ids] = 0.0
+        return log

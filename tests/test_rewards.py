@@ -1,0 +1,125 @@
+"""Each reward term of the table "Reward Functions" on hand-built states, against hand-computed values."""
+
+import math
+
+import pytest
+import torch
+
+from configs.env import RewardCfg
+from envs import rewards as R
+
+DEFAULT = torch.tensor([0.0, 0.8, -1.5] * 2 + [0.0, 1.0, -1.5] * 2)
+
+
+def make_state(**kw) -> R.RewardState:
+    n = 2
+    z = lambda *s: torch.zeros(n, *s)  # noqa: E731
+    fields = dict(
+        base_lin_vel=z(3), base_ang_vel=z(3), projected_gravity=torch.tensor([[0.0, 0.0, -1.0]] * n),
+        commands=z(3), joint_pos=DEFAULT.repeat(n, 1), joint_vel=z(12), last_joint_vel=z(12),
+        default_joint_pos=DEFAULT, soft_joint_limits=torch.tensor([[-1.0, 1.0]] * 12) * 3,
+        actions=z(12), last_actions=z(12), torques=z(12), last_torques=z(12), foot_forces=z(4, 3),
+        base_force=z(3), head_force=z(3), terminated=torch.zeros(n, dtype=torch.bool), dt=0.02,
+    )
+    fields.update(kw)
+    return R.RewardState(**fields)
+
+
+CFG = RewardCfg()
+
+
+def test_tracking_lin_vel():
+    s = make_state(commands=torch.tensor([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0]]),
+                   base_lin_vel=torch.tensor([[0.5, 0.5, 9.0], [0.5, 0.0, 0.0]]))
+    expected = torch.tensor([math.exp(-0.5 / (2 * 0.25)), 1.0])
+    torch.testing.assert_close(R._reward_tracking_lin_vel(s, CFG), expected)
+
+
+def test_tracking_ang_vel():
+    s = make_state(commands=torch.tensor([[0, 0, 1.0], [0, 0, 0.0]]), base_ang_vel=torch.tensor([[5, 5, 0.5], [0, 0, 0.0]]))
+    torch.testing.assert_close(R._reward_tracking_ang_vel(s, CFG), torch.tensor([math.exp(-0.25 / 0.25), 1.0]))
+
+
+def test_lin_vel_z_and_ang_vel_xy():
+    s = make_state(base_lin_vel=torch.tensor([[1.0, 2.0, 3.0], [0, 0, -0.5]]),
+                   base_ang_vel=torch.tensor([[1.0, 2.0, 3.0], [0.5, 0, 0]]))
+    torch.testing.assert_close(R._reward_lin_vel_z(s, CFG), torch.tensor([9.0, 0.25]))
+    torch.testing.assert_close(R._reward_ang_vel_xy(s, CFG), torch.tensor([5.0, 0.25]))
+
+
+def test_orientation_uses_the_tilt():
+    g = torch.tensor([[0.0, 0.0, -1.0], [0.6, 0.0, -0.8]])
+    torch.testing.assert_close(R._reward_orientation(make_state(projected_gravity=g), CFG), torch.tensor([0.0, 0.36]))
+
+
+def test_dof_acc_action_rate_torques():
+    jv, ljv = torch.zeros(2, 12), torch.zeros(2, 12)
+    jv[0, 0] = 0.2
+    a, la = torch.zeros(2, 12), torch.zeros(2, 12)
+    a[1, :3] = 1.0
+    tau, ltau = torch.zeros(2, 12), torch.zeros(2, 12)
+    tau[0, 5], ltau[0, 5] = 3.0, 1.0
+    s = make_state(joint_vel=jv, last_joint_vel=ljv, actions=a, last_actions=la, torques=tau, last_torques=ltau)
+    torch.testing.assert_close(R._reward_dof_acc(s, CFG), torch.tensor([(0.2 / 0.02) ** 2, 0.0]))
+    torch.testing.assert_close(R._reward_action_rate(s, CFG), torch.tensor([0.0, 3.0]))
+    torch.testing.assert_close(R._reward_torques(s, CFG), torch.tensor([9.0, 0.0]))
+    torch.testing.assert_close(R._reward_delta_torques(s, CFG), torch.tensor([4.0, 0.0]))
+
+
+def test_collision_counts_base_and_head():
+    s = make_state(base_force=torch.tensor([[0.0, 0, 5.0], [0, 0, 0.05]]), head_force=torch.tensor([[1.0, 0, 0], [0, 0, 0]]))
+    torch.testing.assert_close(R._reward_collision(s, CFG), torch.tensor([2.0, 0.0]))
+
+
+def test_hip_pos_and_dof_error():
+    q = DEFAULT.repeat(2, 1)
+    q[0, 0], q[0, 3] = 0.1, -0.2  # two hips
+    q[1, 1] += 0.5  # a thigh: not a hip
+    s = make_state(joint_pos=q)
+    torch.testing.assert_close(R._reward_hip_pos(s, CFG), torch.tensor([0.05, 0.0]))
+    torch.testing.assert_close(R._reward_dof_error(s, CFG), torch.tensor([0.05, 0.25]))
+
+
+def test_feet_stumble():
+    f = torch.zeros(2, 4, 3)
+    f[0, 2] = torch.tensor([30.0, 40.0, 10.0])  # |F_hor| = 50 > 4 * 10
+    f[1, 1] = torch.tensor([30.0, 0.0, 10.0])  # 30 < 40: no stumble
+    torch.testing.assert_close(R._reward_feet_stumble(make_state(foot_forces=f), CFG), torch.tensor([1.0, 0.0]))
+
+
+def test_termination_and_dof_pos_limits():
+    q = DEFAULT.repeat(2, 1)
+    limits = torch.tensor([[-1.0, 1.0]] * 12)
+    limits[1] = torch.tensor([0.9, 2.0])  # default thigh 0.8 is 0.1 below
+    q[1, 2] = 1.3  # calf 0.3 above its limit 1.0
+    s = make_state(joint_pos=q, soft_joint_limits=limits, terminated=torch.tensor([True, False]))
+    torch.testing.assert_close(R._reward_termination(s, CFG), torch.tensor([1.0, 0.0]))
+    # env 0: FL thigh 0.1 below its limit, four calves 0.5 below; env 1: FL calf now 0.3 above instead
+    expected0 = 0.1 + 0.5 * 4
+    expected1 = 0.1 + 0.3 + 0.5 * 3
+    torch.testing.assert_close(R._reward_dof_pos_limits(s, CFG), torch.tensor([expected0, expected1]))
+
+
+def test_manager_scales_by_dt_and_sums_episodes():
+    cfg = RewardCfg()
+    mgr = R.RewardManager(cfg, dt=0.02, num_envs=2, device=torch.device("cpu"))
+    assert set(mgr.scales) == {n for n, w in vars(cfg.scales).items() if w != 0}
+    s = make_state(terminated=torch.tensor([True, False]))
+    total = mgr.compute(s)
+    # at rest on target: lin 1.5 + ang 0.5 tracking, termination -5 for env 0, dof_pos_limits on the calves
+    limits_term = R._reward_dof_pos_limits(s, cfg) * -13.0
+    expected = (torch.tensor([2.0 - 5.0, 2.0]) + limits_term) * 0.02
+    torch.testing.assert_close(total, expected)
+    log = mgr.episode_log(torch.tensor([0]), episode_length_s=20.0)
+    assert log["/Episode_Reward/termination"].item() == pytest.approx(-5.0 * 0.02 / 20.0)
+    assert mgr.episode_sums["termination"][0] == 0.0 and mgr.episode_sums["tracking_lin_vel"][1] > 0
+
+
+def test_unknown_reward_name_is_an_error():
+    cfg = RewardCfg()
+    from dataclasses import make_dataclass
+
+    Scales = make_dataclass("Scales", [("no_such_term", float, 1.0)])
+    cfg.scales = Scales()
+    with pytest.raises(KeyError, match="no_such_term"):
+        R.RewardManager(cfg, 0.02, 1, torch.device("cpu"))
