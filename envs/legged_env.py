@@ -63,8 +63,8 @@ class LeggedEnv(VecEnv):
         self.perception = PerceptionFailure(cfg.perception_failure, num_envs, self.device, generator=self.rng)
         self.rewards = RewardManager(cfg.rewards, self.dt, num_envs, self.device)
         self._init_buffers()
-        self._init_spaces()
         self.reset()
+        self._init_spaces()
 
     # --- set-up -------------------------------------------------------------------------------
     def _init_model_indices(self) -> None:
@@ -76,6 +76,7 @@ class LeggedEnv(VecEnv):
         self.terrain_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
         if self.terrain_geom < 0:
             raise ValueError("the terrain must add a geom named 'terrain' (envs/terrain.py)")
+        self.foot_geoms = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_foot") for f in FEET]
         adr = {m.sensor(i).name: int(m.sensor_adr[i]) for i in range(m.nsensor)}
         self.foot_force_adr = [adr[f"{f}_foot_force"] for f in FEET]
         self.base_force_adr, self.head_force_adr = adr["base_force"], adr["head_force"]
@@ -108,7 +109,7 @@ class LeggedEnv(VecEnv):
         self.extras: dict = {}
 
     def _init_spaces(self) -> None:
-        groups = {k: v.shape[1:] for k, v in self._compute_observations().items()}
+        groups = {k: v.shape[1:] for k, v in self.obs.items()}
         box = lambda shape: gym.spaces.Box(-np.inf, np.inf, shape=tuple(shape), dtype=np.float32)  # noqa: E731
         self.single_observation_space = gym.spaces.Dict({k: box(s) for k, s in groups.items()})
         clip = self.cfg.control.clip_actions
@@ -151,6 +152,7 @@ class LeggedEnv(VecEnv):
         self.sim.step()
         self._step_count += 1
         self.episode_length_buf += 1
+        self.non_finite = self._sanitize_non_finite()
         self._refresh_state()
 
         self._update_commands()
@@ -166,7 +168,7 @@ class LeggedEnv(VecEnv):
             self._refresh_state()
         self.extras["log"]["/Curriculum/terrain_level"] = self.curriculum.mean_level()
         self.extras["log"]["/Faults/nan_resets"] = self.nan_resets.float()
-        self._check_faults()
+        self._check_overflow()
 
         self.last_actions.copy_(self.actions)
         self.last_joint_vel.copy_(self.joint_vel)
@@ -207,7 +209,8 @@ class LeggedEnv(VecEnv):
         fell = (torch.abs(self.roll) > t.max_roll) | (torch.abs(self.pitch) > t.max_pitch)
         if t.base_contact:
             fell |= torch.norm(self.base_force, dim=1) > t.base_contact_force
-        self.time_out_buf = self.episode_length_buf >= self.max_episode_length
+        # a world reset for non-finite state ends its episode without a failure penalty
+        self.time_out_buf = (self.episode_length_buf >= self.max_episode_length) | self.non_finite
         self.terminated = fell & ~self.time_out_buf
         self.reset_buf = fell | self.time_out_buf
 
@@ -222,19 +225,21 @@ class LeggedEnv(VecEnv):
             head_force=self.head_force, terminated=self.terminated, dt=self.dt,
         )
 
-    def _check_faults(self) -> None:
-        """Reset worlds whose state went non-finite; report buffer overflows now and then."""
+    def _sanitize_non_finite(self) -> torch.Tensor:
+        """Worlds whose state went NaN/inf are put back to the model defaults at once (no host read),
+        counted, and reset properly with the other done envs at the end of the step."""
         bad = ~(torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(self.sim.qvel).all(dim=1))
+        self.sim.reset_worlds_masked(bad)
+        self.sim.sensordata.nan_to_num_(0.0, 0.0, 0.0)
         self.nan_resets += bad.sum()
-        bad_ids = bad.nonzero(as_tuple=False).flatten()
-        if len(bad_ids) > 0:
-            self.reset_idx(bad_ids)
-            self.reset_buf |= bad
-            self._refresh_state()
+        return bad
+
+    def _check_overflow(self) -> None:
+        """Every `fault_check_interval` steps, one host read of MuJoCo-Warp's overflow flags."""
         if self._step_count % self.cfg.sim.fault_check_interval == 0:
             report = self.sim.overflow_report()
             if report:
-                warnings.warn(report, RuntimeWarning, stacklevel=2)
+                warnings.warn(report, RuntimeWarning, stacklevel=3)
                 self.extras["log"]["/Faults/overflow"] = torch.ones((), device=self.device)
 
     # --- resets -------------------------------------------------------------------------------

@@ -14,6 +14,8 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
+wp.config.quiet = True  # kernel-cache chatter would bury the training log
+
 from configs.env import ControlCfg, SimCfg
 
 # Per-world copies of these model fields carry the domain randomization (mass, CoM, friction).
@@ -89,6 +91,7 @@ class Simulator:
         view = wp.to_torch
         self.qpos, self.qvel, self.ctrl = view(self.data.qpos), view(self.data.qvel), view(self.data.ctrl)
         self.sensordata = view(self.data.sensordata)
+        self.geom_xpos = view(self.data.geom_xpos)
         self.overflow = view(self.data.overflow)
         self.body_mass, self.body_ipos = view(self.model.body_mass), view(self.model.body_ipos)
         self.geom_friction = view(self.model.geom_friction)
@@ -150,8 +153,13 @@ class Simulator:
 
     def reset_worlds(self, env_ids: torch.Tensor) -> None:
         """Reset every simulator state of the given worlds to the model defaults (qpos0, zero velocity)."""
-        self.reset_mask.zero_()
-        self.reset_mask[env_ids] = True
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.torch_device)
+        mask[env_ids] = True
+        self.reset_worlds_masked(mask)
+
+    def reset_worlds_masked(self, mask: torch.Tensor) -> None:
+        """As `reset_worlds`, for a boolean mask [num_envs]: no host read of which worlds."""
+        self.reset_mask.copy_(mask)
         with self._on_sim_stream():
             mjw.reset_data(self.model, self.data, reset=self._reset_mask)
 
