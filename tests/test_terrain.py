@@ -1,0 +1,321 @@
+"""Terrain generator, MuJoCo representation, curriculum and picture (CPU, numpy + mujoco + torch)."""
+
+import os
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from configs import terrain as tc
+from configs.terrain import STAGE1_MIX, STAGE2_MIX, TERRAIN_TYPES, TerrainCfg
+from envs.terrain import Terrain, TerrainCurriculum, column_types, main
+
+HS = 0.05
+
+
+def small(cfg: TerrainCfg, **kw) -> TerrainCfg:
+    """Shrink an evaluation layout to one 8 m tile with a 1 m border (fast)."""
+    for k, v in dict(num_rows=1, num_cols=1, border_size=1.0, **kw).items():
+        setattr(cfg, k, v)
+    return cfg
+
+
+def profile(terrain: Terrain, row: int = 0, col: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Heights along +x from the tile centre and their distances from it."""
+    th = terrain.tile_heights(row, col)
+    kc = terrain.tile_cells // 2
+    return np.arange(th.shape[0] - kc) * terrain.horizontal_scale, th[kc:, kc].astype(np.float64)
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, length) of each run of True."""
+    d = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    return list(zip(starts, ends - starts))
+
+
+@pytest.fixture(scope="module")
+def every_type() -> Terrain:
+    """Three difficulty rows, one column per type."""
+    return Terrain(TerrainCfg(mix={k: 1.0 for k in TERRAIN_TYPES}, num_rows=3, num_cols=len(TERRAIN_TYPES), border_size=2.0))
+
+
+# ---- geometry measured from the heights ----
+
+@pytest.mark.parametrize("direction", ["up", "down"])
+@pytest.mark.parametrize("width,height", [(0.31, 0.13), (0.25, 0.02), (0.28, 0.15)])
+def test_stairs_rise_and_run(direction, width, height):
+    t = Terrain(small(tc.stairs(width=width, height=height, direction=direction)))
+    x, h = profile(t)
+    jumps = np.flatnonzero(np.abs(np.diff(h)) > height / 2)
+    rises = np.diff(h)[jumps]
+    sign = 1.0 if direction == "up" else -1.0
+    assert np.allclose(rises, sign * height, atol=1e-5)
+    params = t.tile(0, 0).params
+    assert len(jumps) == params["num_steps"] >= 8
+    edges = x[jumps + 1]
+    assert abs(edges[0] - t.cfg.platform_size / 2) <= HS + 1e-6
+    treads = np.diff(edges)
+    assert np.all(np.abs(treads - width) <= HS + 1e-6)
+    assert abs(treads.mean() - width) < 0.01
+    assert params["step_height"] == pytest.approx(height) and params["step_width"] == pytest.approx(width)
+
+
+@pytest.mark.parametrize("width", [0.15, 0.30, 0.45])
+def test_gap_width_and_depth(width):
+    t = Terrain(small(tc.gap(width)))
+    x, h = profile(t)
+    gaps = runs(h < -t.cfg.gap_depth / 2)
+    params = t.tile(0, 0).params
+    assert len(gaps) == len(params["rings"]) >= 2
+    for (start, n), inner in zip(gaps, params["rings"]):
+        assert abs(n * HS - width) <= HS + 1e-6
+        assert abs(x[start] - inner) <= HS + 1e-6
+    assert h.min() == pytest.approx(-t.cfg.gap_depth)
+    assert np.all(h[h > -t.cfg.gap_depth / 2] == 0.0)
+
+
+@pytest.mark.parametrize("kind,sign", [("pit", -1.0), ("highland", 1.0)])
+@pytest.mark.parametrize("depth", [0.10, 0.40])
+def test_pit_and_highland_depth(kind, sign, depth):
+    t = Terrain(small(getattr(tc, kind)(depth)))
+    x, h = profile(t)
+    band = runs(np.abs(h) > depth / 2)
+    assert len(band) == 1
+    start, n = band[0]
+    assert np.allclose(h[start:start + n], sign * depth)
+    assert abs(n * HS - t.cfg.pit_width) <= HS + 1e-6
+    assert abs(x[start] - (t.cfg.platform_size / 2 + t.cfg.pit_offset)) <= HS + 1e-6
+
+
+@pytest.mark.parametrize("size,distance", [(0.4, 1.6), (0.5, 1.5), (0.6, 1.4)])
+def test_pillar_size_and_spacing(size, distance):
+    t = Terrain(small(tc.pillars(size, distance), pillar_jitter=0.0))
+    th = t.tile_heights(0, 0)
+    high = th > t.cfg.pillar_height / 2
+    assert np.allclose(th[high], t.cfg.pillar_height)
+    for axis in (0, 1):
+        bands = runs(high.any(axis=1 - axis))
+        assert len(bands) >= 4
+        assert all(abs(n * HS - size) <= HS + 1e-6 for _, n in bands)
+        centres = np.array([s + n / 2 for s, n in bands]) * HS
+        assert np.all(np.abs(np.diff(centres) - distance) <= HS + 1e-6)
+    half = t.cfg.platform_size / 2
+    kc = t.tile_cells // 2
+    pad = int(round(half / HS))
+    assert not high[kc - pad:kc + pad + 1, kc - pad:kc + pad + 1].any()  # spawn platform clear
+
+
+def test_jittered_pillars_are_where_the_tile_says():
+    t = Terrain(small(tc.pillars(0.5, 1.5), pillar_jitter=0.15))
+    th = t.tile_heights(0, 0)
+    params = t.tile(0, 0).params
+    local = (np.arange(t.tile_cells) - t.tile_cells / 2) * HS
+    expected = np.zeros_like(th, dtype=bool)
+    for cx, cy in params["centres"]:
+        inx = (local >= cx - 0.25) & (local < cx + 0.25)
+        iny = (local >= cy - 0.25) & (local < cy + 0.25)
+        expected |= inx[:, None] & iny[None, :]
+    assert np.array_equal(th > 0.5, expected)
+    offsets = np.array(params["centres"]) / 1.5
+    assert np.abs(offsets - np.round(offsets)).max() > 0.01  # really jittered
+
+
+@pytest.mark.parametrize("grade", [0.1, 0.3])
+def test_slope_grade(grade):
+    t = Terrain(small(tc.slope(grade)))
+    x, h = profile(t)
+    ramp = (x > t.cfg.platform_size / 2 + HS) & (x < t.cfg.tile_size / 2 - t.cfg.edge_margin - HS)
+    assert np.allclose(np.diff(h)[ramp[:-1]] / HS, grade, atol=1e-3)
+    assert h[-1] == pytest.approx(0.0, abs=1e-6)  # the rim meets the neighbours at 0
+
+
+def test_discrete_obstacle_heights():
+    t = Terrain(small(tc.discrete(max_height=0.15)))
+    th = t.tile_heights(0, 0).astype(np.float64)
+    levels = np.unique(np.round(th, 6))
+    assert set(levels) <= {-0.15, -0.075, 0.0, 0.075, 0.15}
+    assert np.abs(th).max() == pytest.approx(0.15)
+    assert len(levels) >= 4
+
+
+def test_rough_slope_columns():
+    cfg = TerrainCfg(mix={"slope": 1.0}, num_rows=2, num_cols=4, border_size=1.0)
+    t = Terrain(cfg)
+    params = [t.tile(1, c).params for c in range(4)]
+    assert [p["direction"] for p in params] == ["up", "down", "up", "down"]
+    assert [p["roughness"] > 0 for p in params] == [False, False, True, True]
+    assert t.tile_origins[1, 0, 2] < 0 < t.tile_origins[1, 1, 2]  # valley centre, summit centre
+
+
+def test_every_tile_has_a_flat_spawn_platform(every_type):
+    t = every_type
+    half = int(round(t.cfg.platform_size / 2 / HS))
+    kc = t.tile_cells // 2
+    for r in range(t.num_rows):
+        for c in range(t.num_cols):
+            th = t.tile_heights(r, c)[kc - half:kc + half + 1, kc - half:kc + half + 1]
+            origin = t.tile_origins[r, c]
+            assert np.allclose(th, origin[2], atol=1e-6), t.tile(r, c).type_name
+            assert origin[:2] == pytest.approx([(r + 0.5) * 8.0, (c + 0.5) * 8.0])
+
+
+def test_tile_metadata_follows_the_difficulty(every_type):
+    t = every_type
+    assert t.tile_names[0] == list(TERRAIN_TYPES)
+    assert np.array_equal(t.tile_type_ids, np.tile(np.arange(len(TERRAIN_TYPES)), (3, 1)))
+    assert list(t.tile_difficulty[:, 0]) == [0.0, 0.5, 1.0]
+    col = {n: i for i, n in enumerate(TERRAIN_TYPES)}
+    p = lambda r, n: t.tile(r, col[n]).params  # noqa: E731
+    assert [p(r, "stairs_up")["step_height"] for r in range(3)] == pytest.approx([0.02, 0.085, 0.15])
+    assert [p(r, "gap")["width"] for r in range(3)] == pytest.approx([0.15, 0.30, 0.45])
+    assert [p(r, "pit")["depth"] for r in range(3)] == pytest.approx([0.10, 0.275, 0.45])
+    assert [p(r, "pillars")["size"] for r in range(3)] == pytest.approx([0.4, 0.5, 0.6])
+    assert [p(r, "pillars")["distance"] for r in range(3)] == pytest.approx([1.6, 1.5, 1.4])
+    assert [p(r, "slope")["grade"] for r in range(3)] == pytest.approx([0.0, 0.2, 0.4])
+    assert [p(r, "discrete")["max_height"] for r in range(3)] == pytest.approx([0.03, 0.105, 0.18])
+    tile = t.tile(2, col["gap"])
+    assert (tile.type_name, tile.type_id, tile.difficulty) == ("gap", col["gap"], 1.0)
+
+
+def test_stage_mixes_give_the_paper_proportions():
+    def counts(mix, n):
+        names = column_types(mix, n)
+        assert len(names) == n
+        return {k: names.count(k) for k in mix}
+
+    assert counts(STAGE1_MIX, 20) == {"slope": 6, "stairs_up": 6, "stairs_down": 6, "discrete": 2}
+    assert counts(STAGE2_MIX, 20) == {"slope": 2, "stairs_up": 6, "stairs_down": 6, "pit": 1, "highland": 1, "gap": 2,
+                                      "pillars": 2}
+    for mix in (STAGE1_MIX, STAGE2_MIX):
+        for n in (7, 10, 13, 40):
+            for k, share in counts(mix, n).items():
+                assert abs(share - mix[k] * n) < 1.0
+    t = Terrain(TerrainCfg(mix=dict(STAGE2_MIX), tile_size=2.0, num_rows=2, num_cols=20, border_size=0.5, platform_size=1.0))
+    names = t.tile_names
+    assert names[0] == names[1] == column_types(STAGE2_MIX, 20)
+    with pytest.raises(ValueError):
+        column_types({"lava": 1.0}, 4)
+
+
+def test_generation_is_deterministic_given_the_seed():
+    cfg = TerrainCfg(mix={"discrete": 1.0, "pillars": 1.0}, num_rows=2, num_cols=2, border_size=1.0)
+    a, b = Terrain(cfg), Terrain(cfg)
+    assert np.array_equal(a.heights, b.heights)
+    c = Terrain(cfg, seed=1)
+    assert not np.array_equal(a.heights, c.heights)
+
+
+def test_training_default_grid_size():
+    t = Terrain(tc.stage2())
+    assert t.heights.dtype == np.float32
+    assert t.heights.shape == (2 * 200 + 1600 + 1, 2 * 200 + 3200 + 1)
+    assert t.origin_xy == pytest.approx([-10.0, -10.0])
+    assert t.tile_origins.shape == (10, 20, 3)
+
+
+# ---- MuJoCo representation ----
+
+def compile_with(terrain: Terrain) -> mujoco.MjModel:
+    spec = mujoco.MjSpec()
+    terrain.add_to_spec(spec)
+    return spec.compile()
+
+
+def test_add_to_spec_hfield_matches_heights(every_type):
+    m = compile_with(every_type)
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
+    assert g >= 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_HFIELD
+    assert (m.geom_contype[g], m.geom_conaffinity[g], m.geom_group[g]) == (1, 1, 0)
+    assert m.geom_friction[g][0] == pytest.approx(every_type.cfg.friction)
+    assert m.geom_bodyid[g] == 0
+    hf = m.geom_dataid[g]
+    nx, ny = every_type.heights.shape
+    assert (m.hfield_ncol[hf], m.hfield_nrow[hf]) == (nx, ny)
+    size = m.hfield_size[hf]
+    data = m.hfield_data[m.hfield_adr[hf]: m.hfield_adr[hf] + nx * ny].reshape(ny, nx).T
+    assert np.allclose(m.geom_pos[g][2] + size[2] * data, every_type.heights, atol=1e-5)
+    corner = m.geom_pos[g][:2] - size[:2]
+    assert corner == pytest.approx(every_type.origin_xy)
+    assert 2 * size[0] == pytest.approx((nx - 1) * HS)
+
+
+def test_plane_terrain():
+    t = Terrain(tc.flat(num_rows=2, num_cols=3))
+    m = compile_with(t)
+    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
+    assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE and m.nhfield == 0
+    assert not t.heights.any() and not t.tile_origins[..., 2].any()
+    assert t.height_at(np.array([[3.0, 4.0], [-100.0, 50.0]])) == pytest.approx([0.0, 0.0])
+    assert t.tile_names == [["flat"] * 3] * 2
+
+
+# ---- curriculum ----
+
+@pytest.fixture()
+def curriculum(every_type):
+    g = torch.Generator().manual_seed(0)
+    return TerrainCurriculum(every_type, 900, "cpu", generator=g)
+
+
+def test_curriculum_initial_levels_and_columns(every_type):
+    cfg = TerrainCfg(mix={"stairs_up": 1.0}, tile_size=4.0, num_rows=8, num_cols=3, border_size=0.5, platform_size=1.0,
+                     max_init_level=2)
+    t = Terrain(cfg)
+    cur = TerrainCurriculum(t, 3000, "cpu", generator=torch.Generator().manual_seed(1))
+    assert set(cur.levels.tolist()) == {0, 1, 2}
+    assert torch.bincount(cur.cols).tolist() == [1000, 1000, 1000]
+    o = cur.env_origins()
+    assert torch.allclose(o, torch.as_tensor(t.tile_origins, dtype=torch.float32)[cur.levels, cur.cols])
+    assert torch.allclose(cur.origins(torch.tensor([3]), torch.tensor([2])),
+                          torch.tensor([[3.5 * 4.0, 2.5 * 4.0, t.tile_origins[3, 2, 2]]], dtype=torch.float32))
+    assert (o[:, 2] < 0).all()  # stairs up: the spawn platform sits at the bottom
+
+
+def test_curriculum_moves_up_down_and_wraps(curriculum):
+    cur, half = curriculum, 8.0 / 2
+    ids = torch.arange(6)
+    cur.levels[ids] = torch.tensor([0, 1, 1, 2, 2, 0])
+    walked = torch.tensor([half + 0.1, half + 0.1, 0.5, 3.0, half + 0.1, 0.1])
+    commanded = torch.tensor([10.0, 10.0, 10.0, 4.0, 10.0, 10.0])
+    origins = cur.update(ids, walked, commanded)
+    # up, up, down (0.5 < 5), stay (3 >= 2), past the top -> random row, down clamped at 0
+    assert cur.levels[:4].tolist() == [1, 2, 0, 2]
+    assert 0 <= cur.levels[4] < cur.num_rows
+    assert cur.levels[5] == 0
+    assert torch.allclose(origins, cur.origins(cur.levels[ids], cur.cols[ids]))
+    assert cur.levels[6:].max() <= 2  # untouched envs keep their rows
+
+
+def test_curriculum_past_the_top_is_random(curriculum):
+    cur = curriculum
+    ids = torch.arange(cur.num_envs)
+    cur.levels[:] = cur.num_rows - 1
+    cur.update(ids, torch.full((cur.num_envs,), 5.0), torch.full((cur.num_envs,), 5.0))
+    counts = torch.bincount(cur.levels, minlength=cur.num_rows)
+    assert (counts > cur.num_envs / cur.num_rows / 2).all()
+    assert cur.mean_level().item() == pytest.approx(cur.levels.float().mean().item())
+
+
+def test_curriculum_off_keeps_levels():
+    t = Terrain(tc.gap(0.3, num_rows=3, num_cols=2))
+    cur = TerrainCurriculum(t, 50, "cpu", generator=torch.Generator().manual_seed(0))
+    before = cur.levels.clone()
+    cur.update(torch.arange(50), torch.full((50,), 100.0), torch.full((50,), 1.0))
+    assert torch.equal(before, cur.levels)
+
+
+# ---- picture ----
+
+def test_cli_picture(tmp_path):
+    out = tmp_path / "t.png"
+    main(["--stage", "2", "--out", str(out), "--rows", "2", "--cols", "7", "--tile-size", "4"])
+    assert out.stat().st_size > 10_000
+    with open(out, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+def test_shipped_picture_is_small():
+    path = os.path.join(os.path.dirname(__file__), "..", "docs", "terrain_stage2.png")
+    assert 10_000 < os.path.getsize(path) < 300_000
