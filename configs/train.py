@@ -1,0 +1,197 @@
+"""Training settings of the blind agent, stage 1 and stage 2: every paper value once, with its table.
+
+Tables cited are the MBC paper's appendix: "PPO Parameters in Blind Policy Training" (stage-1 table),
+"PPO Parameters in Advanced Perceptual Policy Training" (stage-2 table, Blind Policy column) and
+"Network Architecture" (Blind Policy column). Values marked (ours) are not in the paper; docs/DESIGN.md says why.
+`BlindAgentCfg.to_rsl_rl_dict()` is the dict rsl-rl's OnPolicyRunner (and our RoaRunner) takes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+@dataclass
+class PolicyCfg:
+    """The ROA actor (mbc_rl/modules/roa_actor.py)."""
+
+    class_name: str = "mbc_rl.modules.roa_actor:RoaActor"
+    hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])  # "Network Architecture": Actor
+    activation: str = "elu"  # (ours) legged_gym / extreme-parkour
+    init_std: float = 1.0  # (ours) rsl-rl's default initial action std
+    obs_normalization: bool = False  # (ours) the env already scales every observation (DESIGN.md)
+    priv_encoder_dims: list[int] = field(default_factory=lambda: [256, 128])  # "Network Architecture": Priv Encoder
+    latent_dim: int = 16  # (ours) z from 20 env parameters
+    estimator_dims: list[int] = field(default_factory=lambda: [256, 128])  # (ours) v_hat MLP
+    history_frame_embed_dim: int = 32  # (ours) history encoder: per-frame Linear ...
+    history_conv_channels: list[int] = field(default_factory=lambda: [32, 16])  # (ours) ... then 1-D convs over
+    history_conv_kernels: list[int] = field(default_factory=lambda: [4, 2])  # (ours) ... time, sized for 10
+    history_conv_strides: list[int] = field(default_factory=lambda: [2, 1])  # (ours) ... frames (extreme-parkour)
+
+
+@dataclass
+class CriticCfg:
+    """Asymmetric critic on the global state [o_t, v_t, e_t, h_t, a_percep, a_blind] (rsl-rl MLPModel)."""
+
+    class_name: str = "MLPModel"
+    hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])  # "Network Architecture": Critic
+    activation: str = "elu"  # (ours)
+    obs_normalization: bool = False  # (ours)
+
+
+@dataclass
+class PpoCfg:
+    gamma: float = 0.99  # stage-1 table: Discount factor
+    lam: float = 0.95  # stage-1 table: GAE discount factor
+    num_learning_epochs: int = 5  # stage-1 table: Epochs per Rollout
+    num_mini_batches: int = 4  # stage-1 table: Minibatches per Epoch
+    entropy_coef: float = 0.01  # stage-1 table: Entropy Bonus
+    value_loss_coef: float = 1.0  # stage-1 table: Value Loss Coefficient
+    clip_param: float = 0.2  # stage-1 table: Clip range
+    schedule: str = "adaptive"  # stage-1 table: "KL Adaptive Learning Rate"
+    desired_kl: float = 0.01  # stage-1 table: Desired KL Divergence
+    learning_rate: float = 1e-3  # (ours) start of the adaptive rate, rsl-rl's default
+    max_grad_norm: float = 1.0  # (ours) rsl-rl's default
+    use_clipped_value_loss: bool = True  # (ours) rsl-rl's default
+    action_penalty_coef: float = 0.1  # stage-1 table: Action Penalty Coefficient, on mean_i sum_j mu_ij^2
+
+
+@dataclass
+class RoaCfg:
+    history_encoder_interval: int = 20  # stage-1 table: Using history encoder frequency
+    reg_coef_start: float = 0.0  # (ours) ROA regularizer ramp, extreme-parkour's [0 -> 0.1, from 2000 over 3000]
+    reg_coef_end: float = 0.1  # (ours)
+    reg_ramp_start: int = 2000  # (ours) iteration
+    reg_ramp_iterations: int = 3000  # (ours)
+    history_encoder_learning_rate: float = 1e-3  # (ours) its own Adam
+    estimator_learning_rate: float = 1e-4  # (ours) its own Adam, as extreme-parkour
+
+
+@dataclass
+class VaeCfg:
+    heightmap_key: str = "heightmap"
+    hidden_dims: list[int] = field(default_factory=lambda: [512])  # "Network Architecture": VAE Hidden Dims
+    latent_dim: int = 36  # "Network Architecture": VAE Latent Dims
+    activation: str = "elu"  # (ours)
+    learning_rate: float = 1e-4  # stage-1 table: Height Map VAE Learning rate
+    kl_weight: float = 1e-4  # (ours) on KL per map vs the per-point MSE: keeps reconstructions sharp
+    mini_batch_size: int = 4096  # (ours)
+    num_learning_epochs: int = 1  # (ours) one pass over each rollout's maps
+    holdout_fraction: float = 0.1  # (ours) envs whose maps are never trained on: tau's held-out set
+    holdout_samples_per_iteration: int = 1024  # (ours) held-out maps kept per iteration ...
+    holdout_capacity: int = 50000  # (ours) ... in a ring buffer of the most recent ones
+    tau_paper: float = 0.08  # stage-2 table: Reconstruction threshold (logged beside the measured tau)
+    seed: int = 0  # (ours) picks the held-out envs
+
+
+@dataclass
+class RunnerCfg:
+    num_steps_per_env: int = 21  # stage-1 table: Timesteps per rollout
+    num_envs: int = 4096  # stage-1 table: Environments
+    max_iterations: int = 10000  # (ours) the paper gives no iteration count
+    save_interval: int = 100  # (ours)
+    experiment_name: str = "go2_mbc"
+    logger: str = "tensorboard"
+    check_for_nan: bool = True
+    actor_obs: list[str] = field(default_factory=lambda: ["proprio", "proprio_history", "privileged", "a_percep"])
+    critic_obs: list[str] = field(  # the paper's s_critic = [o_t, v_t, e_t, h_t, a_percep, a_blind]
+        default_factory=lambda: ["proprio", "privileged", "heightmap", "a_percep", "a_blind"])
+
+
+@dataclass
+class BlindAgentCfg:
+    """Everything one stage needs to train the blind agent."""
+
+    stage: int = 1
+    seed: int = 1  # (ours)
+    policy: PolicyCfg = field(default_factory=PolicyCfg)
+    critic: CriticCfg = field(default_factory=CriticCfg)
+    ppo: PpoCfg = field(default_factory=PpoCfg)
+    roa: RoaCfg = field(default_factory=RoaCfg)
+    vae: VaeCfg = field(default_factory=VaeCfg)
+    runner: RunnerCfg = field(default_factory=RunnerCfg)
+
+    def to_rsl_rl_dict(self, run_name: str = "") -> dict:
+        p, c, ppo, roa, vae, r = self.policy, self.critic, self.ppo, self.roa, self.vae, self.runner
+        return {
+            "seed": self.seed,
+            "stage": self.stage,
+            "run_name": run_name,
+            "experiment_name": r.experiment_name,
+            "num_steps_per_env": r.num_steps_per_env,
+            "save_interval": r.save_interval,
+            "logger": r.logger,
+            "check_for_nan": r.check_for_nan,
+            "obs_groups": {"actor": list(r.actor_obs), "critic": list(r.critic_obs)},
+            "algorithm": {
+                "class_name": "mbc_rl.algorithms.roa_ppo:RoaPPO",
+                **dataclasses.asdict(ppo),
+                "history_encoder_interval": roa.history_encoder_interval,
+                "roa_reg_coef_start": roa.reg_coef_start,
+                "roa_reg_coef_end": roa.reg_coef_end,
+                "roa_reg_ramp_start": roa.reg_ramp_start,
+                "roa_reg_ramp_iterations": roa.reg_ramp_iterations,
+                "history_encoder_learning_rate": roa.history_encoder_learning_rate,
+                "estimator_learning_rate": roa.estimator_learning_rate,
+            },
+            "actor": {
+                "class_name": p.class_name,
+                "hidden_dims": list(p.hidden_dims),
+                "activation": p.activation,
+                "obs_normalization": p.obs_normalization,
+                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p.init_std},
+                "latent_dim": p.latent_dim,
+                "priv_encoder_dims": list(p.priv_encoder_dims),
+                "estimator_dims": list(p.estimator_dims),
+                "history_encoder_cfg": {
+                    "frame_embed_dim": p.history_frame_embed_dim,
+                    "conv_channels": list(p.history_conv_channels),
+                    "conv_kernels": list(p.history_conv_kernels),
+                    "conv_strides": list(p.history_conv_strides),
+                },
+            },
+            "critic": dataclasses.asdict(c),
+            "vae": {
+                "heightmap_key": vae.heightmap_key,
+                "model": {"latent_dim": vae.latent_dim, "hidden_dims": list(vae.hidden_dims),
+                          "activation": vae.activation},
+                "trainer": {
+                    "learning_rate": vae.learning_rate,
+                    "kl_weight": vae.kl_weight,
+                    "mini_batch_size": vae.mini_batch_size,
+                    "num_learning_epochs": vae.num_learning_epochs,
+                    "max_grad_norm": ppo.max_grad_norm,
+                    "holdout_fraction": vae.holdout_fraction,
+                    "holdout_samples_per_iteration": vae.holdout_samples_per_iteration,
+                    "holdout_capacity": vae.holdout_capacity,
+                    "tau_paper": vae.tau_paper,
+                    "seed": vae.seed,
+                },
+            },
+        }
+
+
+def stage1_blind() -> BlindAgentCfg:
+    """Stage 1, "Blind Pretrain": the stage-1 table as is."""
+    return BlindAgentCfg(stage=1)
+
+
+def stage2_blind() -> BlindAgentCfg:
+    """The blind agent's column of the stage-2 table; the VAE is frozen there (its settings are unused)."""
+    cfg = BlindAgentCfg(stage=2)
+    cfg.ppo.learning_rate = 1e-5  # stage-2 table: Learning rate (Blind Policy), a fixed rate ...
+    cfg.ppo.schedule = "fixed"  # ... so no KL adaptation
+    cfg.ppo.action_penalty_coef = 0.0  # stage-2 table: Action Penalty Coefficient "None" (Blind Policy)
+    cfg.roa.history_encoder_interval = 20  # stage-2 table: Using history encoder frequency (Blind Policy)
+    cfg.roa.reg_coef_start = cfg.roa.reg_coef_end  # (ours) the stage-1 ramp is over: hold its end value
+    cfg.roa.reg_ramp_iterations = 0
+    return cfg
+
+
+@dataclass
+class TrainCfg:
+    """What a task registers as its training config (`envs.get_task(name)[2]`)."""
+
+    stage1: BlindAgentCfg = field(default_factory=stage1_blind)
+    stage2_blind: BlindAgentCfg = field(default_factory=stage2_blind)

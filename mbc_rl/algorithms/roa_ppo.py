@@ -1,0 +1,221 @@
+"""ROA-PPO: rsl-rl PPO plus the Regularized Online Adaptation terms, for the blind agent (both stages).
+
+Per iteration `it` (set by the runner through `begin_iteration`):
+- PPO iterations (it % history_encoder_interval != 0): rollouts act on (v_hat, z_priv). The loss is
+      L = surrogate + c_v * value - c_e * entropy + lambda_roa(it) * ||z_priv - sg(z_hist)||_2 + c_a * P
+  with P = mean_i sum_j mu_ij^2 on the actor's mean action (the paper's action-penalty form) and lambda_roa a
+  linear ramp. One Adam (the PPO one) holds the backbone, priv encoder, std and critic.
+- History-encoder iterations (it % history_encoder_interval == 0, "Using history encoder frequency 20"): rollouts
+  act on (v_hat, z_hist); only the history encoder is updated, toward sg(z_priv), with its own Adam. PPO does not
+  update on this data: it was collected by the z_hist policy, so PPO's importance ratios against z_priv would be
+  off-policy (Deep-Whole-Body-Control's choice; extreme-parkour also runs PPO then).
+- Every iteration: the velocity estimator regresses v_t = privileged[:, :3] (MSE) with its own Adam (lr 1e-4).
+"""
+
+from __future__ import annotations
+
+from itertools import chain
+
+import torch
+import torch.nn as nn
+
+from mbc_rl.modules.roa_actor import RoaActor
+from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils import resolve_optimizer
+
+
+def roa_regularizer(z_priv: torch.Tensor, z_hist: torch.Tensor) -> torch.Tensor:
+    """Pulls z_priv toward the history encoder's estimate: mean_i ||z_priv_i - sg(z_hist_i)||_2."""
+    return (z_priv - z_hist.detach()).norm(p=2, dim=-1).mean()
+
+
+def history_encoder_loss(z_priv: torch.Tensor, z_hist: torch.Tensor) -> torch.Tensor:
+    """Pulls z_hist toward the privileged latent: mean_i ||sg(z_priv_i) - z_hist_i||_2."""
+    return (z_priv.detach() - z_hist).norm(p=2, dim=-1).mean()
+
+
+def estimator_loss(v_hat: torch.Tensor, v_true: torch.Tensor) -> torch.Tensor:
+    """Velocity regression: mean over samples and axes of (v_hat - v_t)^2."""
+    return (v_hat - v_true).pow(2).mean()
+
+
+def action_penalty(mean_actions: torch.Tensor) -> torch.Tensor:
+    """The paper's P form without the indicator: mean_i sum_j mu_ij^2."""
+    return mean_actions.pow(2).sum(dim=-1).mean()
+
+
+def linear_ramp(it: int, start_it: int, num_its: int, start_value: float, end_value: float) -> float:
+    """start_value until start_it, then linear to end_value over num_its iterations, then end_value."""
+    fraction = 1.0 if num_its <= 0 else min(max((it - start_it) / num_its, 0.0), 1.0)
+    return start_value + fraction * (end_value - start_value)
+
+
+class RoaPPO(PPO):
+    """PPO whose actor is a `RoaActor`; adds the ROA regularizer, history-encoder and estimator updates."""
+
+    actor: RoaActor
+    critic: MLPModel
+
+    def __init__(
+        self,
+        actor: RoaActor,
+        critic: MLPModel,
+        storage: RolloutStorage,
+        action_penalty_coef: float = 0.1,
+        history_encoder_interval: int = 20,
+        roa_reg_coef_start: float = 0.0,
+        roa_reg_coef_end: float = 0.1,
+        roa_reg_ramp_start: int = 2000,
+        roa_reg_ramp_iterations: int = 3000,
+        history_encoder_learning_rate: float = 1e-3,
+        estimator_learning_rate: float = 1e-4,
+        optimizer: str = "adam",
+        learning_rate: float = 1e-3,
+        multi_gpu_cfg: dict | None = None,
+        rnd_cfg: dict | None = None,
+        symmetry_cfg: dict | None = None,
+        **ppo_kwargs,
+    ) -> None:
+        if not isinstance(actor, RoaActor):
+            raise TypeError(f"RoaPPO needs a RoaActor, got {type(actor).__name__}")
+        # The ROA update loop below is single-process and has no RND/symmetry terms: refuse rather than ignore
+        if multi_gpu_cfg is not None or rnd_cfg or symmetry_cfg:
+            raise ValueError("RoaPPO supports neither multi-GPU, RND nor symmetry augmentation")
+        super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **ppo_kwargs)
+        # PPO's Adam must not hold the estimator or history encoder: they have their own losses and optimizers
+        self.optimizer = resolve_optimizer(optimizer)(
+            chain(actor.policy_parameters(), critic.parameters()), lr=learning_rate
+        )
+        self.history_encoder_optimizer = torch.optim.Adam(actor.history_encoder.parameters(),
+                                                          lr=history_encoder_learning_rate)
+        self.estimator_optimizer = torch.optim.Adam(actor.estimator.parameters(), lr=estimator_learning_rate)
+        self.action_penalty_coef = action_penalty_coef
+        self.history_encoder_interval = history_encoder_interval
+        self.roa_reg_schedule = (roa_reg_ramp_start, roa_reg_ramp_iterations, roa_reg_coef_start, roa_reg_coef_end)
+        self.begin_iteration(0)
+
+    # --- schedule ----------------------------------------------------------------------------------------------
+    def is_history_iteration(self, it: int) -> bool:
+        return self.history_encoder_interval > 0 and it % self.history_encoder_interval == 0
+
+    def begin_iteration(self, it: int) -> None:
+        """Set this iteration's rollout latent (z_priv or z_hist) and ROA coefficient."""
+        self.iteration = it
+        self.history_iteration = self.is_history_iteration(it)
+        start, length, v0, v1 = self.roa_reg_schedule
+        self.roa_reg_coef = linear_ramp(it, start, length, v0, v1)
+
+    # --- rollout -----------------------------------------------------------------------------------------------
+    def act(self, obs):
+        if self.history_iteration:
+            with self._raw_actor.use_history_latent():
+                return super().act(obs)
+        return super().act(obs)
+
+    # --- update ------------------------------------------------------------------------------------------------
+    def update(self) -> dict[str, float]:
+        sums: dict[str, torch.Tensor] = {}
+        num_updates = 0
+        for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+            losses = self._history_encoder_step(batch) if self.history_iteration else self._ppo_step(batch)
+            losses["estimator"] = self._estimator_step(batch)
+            for key, value in losses.items():
+                sums[key] = sums.get(key, 0.0) + value
+            num_updates += 1
+        obs = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs)
+        self.critic.update_normalization(obs)
+        self.storage.clear()
+        return {key: (value / num_updates).item() for key, value in sums.items()}
+
+    def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        """Every term of the PPO-iteration loss on one minibatch, with `total` (adapts the KL learning rate)."""
+        obs = batch.observations
+        self.actor(obs, stochastic_output=True)
+        log_prob = self.actor.get_output_log_prob(batch.actions)
+        values = self.critic(obs)
+        entropy = self.actor.output_entropy.mean()
+        mean_actions = self.actor.output_mean
+        if self.desired_kl is not None and self.schedule == "adaptive":
+            self._adapt_learning_rate(batch.old_distribution_params, self.actor.output_distribution_params)
+
+        ratio = torch.exp(log_prob - torch.squeeze(batch.old_actions_log_prob))
+        advantages = torch.squeeze(batch.advantages)
+        surrogate = torch.max(-advantages * ratio,
+                              -advantages * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)).mean()
+        if self.use_clipped_value_loss:
+            value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
+            value = torch.max((values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)).mean()
+        else:
+            value = (batch.returns - values).pow(2).mean()
+
+        with torch.no_grad():
+            z_hist = self.actor.history_latent(obs)
+        roa = roa_regularizer(self.actor.priv_latent(obs), z_hist)
+        penalty = action_penalty(mean_actions)
+        total = (surrogate + self.value_loss_coef * value - self.entropy_coef * entropy
+                 + self.roa_reg_coef * roa + self.action_penalty_coef * penalty)
+        return {"total": total, "surrogate": surrogate, "value": value, "entropy": entropy, "roa_reg": roa,
+                "action_penalty": penalty}
+
+    def _ppo_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        losses = self.ppo_losses(batch)
+        self.optimizer.zero_grad()
+        losses.pop("total").backward()
+        nn.utils.clip_grad_norm_(self.actor.policy_parameters(), self.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        return {key: value.detach() for key, value in losses.items()}
+
+    def history_encoder_losses(self, batch: RolloutStorage.Batch) -> torch.Tensor:
+        obs = batch.observations
+        with torch.no_grad():
+            z_priv = self.actor.priv_latent(obs)
+        return history_encoder_loss(z_priv, self.actor.history_latent(obs))
+
+    def _history_encoder_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        loss = self.history_encoder_losses(batch)
+        self.history_encoder_optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.history_encoder.parameters(), self.max_grad_norm)
+        self.history_encoder_optimizer.step()
+        return {"history_encoder": loss.detach()}
+
+    def estimator_losses(self, batch: RolloutStorage.Batch) -> torch.Tensor:
+        obs = batch.observations
+        return estimator_loss(self.actor.estimate_velocity(obs), self.actor.true_velocity(obs))
+
+    def _estimator_step(self, batch: RolloutStorage.Batch) -> torch.Tensor:
+        loss = self.estimator_losses(batch)
+        self.estimator_optimizer.zero_grad()
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.estimator.parameters(), self.max_grad_norm)
+        self.estimator_optimizer.step()
+        return loss.detach()
+
+    def _adapt_learning_rate(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
+        """rsl-rl's KL-adaptive rule: /1.5 above 2 x desired KL, x1.5 below desired KL / 2, within [1e-5, 1e-2]."""
+        with torch.no_grad():
+            kl_mean = self.actor.get_kl_divergence(old_params, new_params).mean().item()
+        if kl_mean > self.desired_kl * 2.0:
+            self.learning_rate = max(1e-5, self.learning_rate / 1.5)
+        elif 0.0 < kl_mean < self.desired_kl / 2.0:
+            self.learning_rate = min(1e-2, self.learning_rate * 1.5)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
+
+    # --- checkpoint --------------------------------------------------------------------------------------------
+    def save(self) -> dict:
+        saved = super().save()
+        saved["history_encoder_optimizer_state_dict"] = self.history_encoder_optimizer.state_dict()
+        saved["estimator_optimizer_state_dict"] = self.estimator_optimizer.state_dict()
+        return saved
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("optimizer"):
+            self.history_encoder_optimizer.load_state_dict(loaded_dict["history_encoder_optimizer_state_dict"])
+            self.estimator_optimizer.load_state_dict(loaded_dict["estimator_optimizer_state_dict"])
+        return load_iteration

@@ -1,0 +1,129 @@
+"""Checkpoint files: atomic writes, run/checkpoint lookup under logs/, and loading the stage-1 blind agent.
+
+Layout: <log_root>/<experiment_name>/<YYYY-mm-dd_HH-MM-SS>[_<run_name>]/model_<k>.pt, k = completed iterations.
+A checkpoint is a dict (format `CHECKPOINT_FORMAT`): rsl-rl PPO's keys (actor_state_dict, critic_state_dict,
+optimizer_state_dict), ROA-PPO's optimizer states, the VAE (vae_config, vae_state_dict, vae_optimizer_state_dict,
+vae_tau, vae_tau_paper, vae_tau_stats, vae_holdout_mask), iter, infos, train_cfg, obs_shapes, num_actions.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from mbc_rl.modules.heightmap_vae import HeightmapVAE
+from rsl_rl.models import MLPModel
+from rsl_rl.utils import resolve_class
+
+CHECKPOINT_FORMAT = "mbc-blind-v1"
+_MODEL_FILE = re.compile(r"^model_(\d+)\.pt$")
+
+
+def atomic_save(obj: dict, path: str | os.PathLike) -> Path:
+    """torch.save to a temporary file in the same directory, fsync, then os.replace: readers see old or new."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | None = None) -> dict:
+    """Load a checkpoint dict (it holds configs and optimizer states, hence weights_only=False)."""
+    return torch.load(path, map_location=map_location, weights_only=False)
+
+
+def new_run_dir(log_root: str | os.PathLike, experiment_name: str, run_name: str = "") -> Path:
+    stamp = datetime.datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+    return Path(log_root) / experiment_name / (f"{stamp}_{run_name}" if run_name else stamp)
+
+
+def checkpoints_in(run_dir: str | os.PathLike) -> list[tuple[int, Path]]:
+    """(iteration, path) of every model_<k>.pt in a run directory, by iteration."""
+    run_dir = Path(run_dir)
+    found = [(int(m.group(1)), p) for p in run_dir.iterdir() if (m := _MODEL_FILE.match(p.name))] \
+        if run_dir.is_dir() else []
+    return sorted(found)
+
+
+def latest_run_dir(log_root: str | os.PathLike, experiment_name: str, run_name: str | None = None) -> Path | None:
+    """Newest run directory (by its timestamped name) holding a checkpoint, optionally only runs named run_name."""
+    root = Path(log_root) / experiment_name
+    if not root.is_dir():
+        return None
+    runs = [d for d in root.iterdir() if d.is_dir() and checkpoints_in(d)]
+    if run_name:
+        runs = [d for d in runs if d.name == run_name or d.name.endswith(f"_{run_name}")]
+    return max(runs, key=lambda d: d.name, default=None)
+
+
+def resolve_checkpoint(
+    log_root: str | os.PathLike, experiment_name: str, checkpoint: str | None = None, run_name: str | None = None
+) -> Path:
+    """The checkpoint to resume: `checkpoint` as a file path, or as an iteration in the latest run, or the latest."""
+    if checkpoint is not None and Path(checkpoint).is_file():
+        return Path(checkpoint)
+    run_dir = latest_run_dir(log_root, experiment_name, run_name)
+    if run_dir is None:
+        raise FileNotFoundError(f"no run with a checkpoint under {Path(log_root) / experiment_name}")
+    found = checkpoints_in(run_dir)
+    if checkpoint is None:
+        return found[-1][1]
+    if not checkpoint.isdigit():
+        raise FileNotFoundError(f"checkpoint '{checkpoint}' is neither a file nor an iteration number")
+    matches = [p for it, p in found if it == int(checkpoint)]
+    if not matches:
+        raise FileNotFoundError(f"no model_{checkpoint}.pt in {run_dir} (have {[it for it, _ in found]})")
+    return matches[0]
+
+
+@dataclass
+class BlindAgent:
+    """The stage-1 artifacts stage 2 starts from."""
+
+    actor: torch.nn.Module  # RoaActor: z_priv / z_hist, v_hat, backbone; `use_history_latent()` for deploy
+    critic: MLPModel  # value of the global state [o_t, v_t, e_t, h_t, a_percep, a_blind]
+    vae: HeightmapVAE  # frozen (eval, no grad)
+    tau: float  # max held-out reconstruction error measured at the end of stage 1
+    tau_paper: float  # the paper's quoted threshold (0.08), for comparison
+    iteration: int  # completed stage-1 iterations
+    train_cfg: dict  # the rsl-rl dict stage 1 trained with
+    state: dict  # the raw checkpoint (optimizer states for a warm start)
+
+
+def load_blind_agent(path: str | os.PathLike, device: str | torch.device = "cpu") -> BlindAgent:
+    """Rebuild the stage-1 actor, critic and frozen VAE from a checkpoint, without an env."""
+    state = load_checkpoint(path, map_location=device)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format {state.get('format')!r})")
+    if state["vae_tau"] is None:
+        raise ValueError(f"{path} has no tau: stage 1 never measured held-out maps")
+    cfg = state["train_cfg"]
+    obs = TensorDict({k: torch.zeros(1, *shape, device=device) for k, shape in state["obs_shapes"].items()},
+                     batch_size=[1], device=device)
+    num_actions = state["num_actions"]
+    actor_class, actor_cfg = resolve_class(cfg["actor"])
+    critic_class, critic_cfg = resolve_class(cfg["critic"])
+    actor = actor_class(obs, cfg["obs_groups"], "actor", num_actions, **actor_cfg).to(device)
+    critic = critic_class(obs, cfg["obs_groups"], "critic", 1, **critic_cfg).to(device)
+    actor.load_state_dict(state["actor_state_dict"])
+    critic.load_state_dict(state["critic_state_dict"])
+    return BlindAgent(actor=actor, critic=critic, vae=HeightmapVAE.from_state(state, device).freeze(),
+                      tau=float(state["vae_tau"]), tau_paper=float(state["vae_tau_paper"]), iteration=state["iter"],
+                      train_cfg=cfg, state=state)
