@@ -235,7 +235,8 @@ class Terrain:
 
     def tile(self, row: int, col: int) -> Tile:
         return Tile(row, col, int(self.tile_type_ids[row, col]), TERRAIN_TYPES[self.tile_type_ids[row, col]],
-                    float(self.tile_difficulty[row, col]), self.tile_params[row][col], tuple(self.tile_origins[row, col]))
+                    float(self.tile_difficulty[row, col]), self.tile_params[row][col],
+                    tuple(float(v) for v in self.tile_origins[row, col]))
 
     def tile_heights(self, row: int, col: int) -> np.ndarray:
         """The tile's [T, T] block of `heights`; element [k, l] is at (k - T/2, l - T/2) h from the tile centre."""
