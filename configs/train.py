@@ -189,9 +189,9 @@ def stage2_blind() -> BlindAgentCfg:
     return cfg
 
 
-@dataclass
-class TrainCfg:
-    """What a task registers as its training config (`envs.get_task(name)[2]`)."""
-
-    stage1: BlindAgentCfg = field(default_factory=stage1_blind)
-    stage2_blind: BlindAgentCfg = field(default_factory=stage2_blind)
+def train_cfg(stage: int = 1) -> BlindAgentCfg:
+    """The task registry's training-config factory (envs/registry.py): the blind agent's settings for a stage."""
+    factories = {1: stage1_blind, 2: stage2_blind}
+    if stage not in factories:
+        raise ValueError(f"stage must be 1 or 2, got {stage}")
+    return factories[stage]()

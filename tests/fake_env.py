@@ -71,6 +71,7 @@ class FakeLeggedEnv(VecEnv):
 
     def step(self, actions: torch.Tensor):
         actions = actions.cpu().clamp(-10.0, 10.0)
+        self.last_actions = actions.clone()  # what the env applied, for tests of the action wrappers
         self.steps_taken += 1
         drive = torch.zeros_like(self.state)
         drive[:, :12] = actions

@@ -21,13 +21,10 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
+from envs import PRIV_ENV, PRIV_LIN_VEL  # the env contract's slices of `privileged` (docs/DESIGN.md)
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import resolve_nn_activation
-
-# The env contract's slices of `privileged` (docs/DESIGN.md). Defined here, once, until envs/ exports them.
-PRIV_LIN_VEL = slice(0, 3)
-PRIV_ENV = slice(3, None)
 
 
 class HistoryEncoder(nn.Module):

@@ -1,0 +1,108 @@
+"""Train the MBC agents.
+
+    python train.py --task go2_mbc --stage 1 --num-envs 4096 --device cuda:0
+    python train.py --task go2_mbc --stage 1 --resume                 # latest run, latest checkpoint
+    python train.py --task go2_mbc --stage 1 --resume --checkpoint 500  # or a path to a model_<k>.pt
+
+Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (TensorBoard events, model_<k>.pt, configs); --resume
+continues the chosen run in its own directory. --max-iterations counts the iterations of this call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import random
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from configs.overrides import apply_overrides, parse_set_args
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="go2_mbc", help="a registered task (envs.list_tasks())")
+    p.add_argument("--stage", type=int, default=1, choices=sorted(STAGES), help="training stage")
+    p.add_argument("--num-envs", type=int, default=None, help="default: the training config's (4096)")
+    p.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--max-iterations", type=int, default=None, help="iterations to run now; default: the config's")
+    p.add_argument("--seed", type=int, default=None, help="default: the training config's")
+    p.add_argument("--run-name", default="", help="suffix of the run directory; with --resume, picks the run")
+    p.add_argument("--log-dir", default="logs", help="root of the run directories")
+    p.add_argument("--resume", action="store_true", help="continue a run: iterations, weights, optimizers, VAE")
+    p.add_argument("--checkpoint", default=None, help="with --resume: a model_<k>.pt path or an iteration k")
+    p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
+                   help="env config override, e.g. --set terrain.num_rows=2 (repeatable)")
+    p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="training config override, e.g. --train-set runner.save_interval=50 (repeatable)")
+    args = p.parse_args(argv)
+    if args.checkpoint is not None and not args.resume:
+        p.error("--checkpoint selects what --resume continues: add --resume")
+    return args
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def write_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(obj, indent=2, default=str))
+
+
+def run_stage1(args: argparse.Namespace, cfg) -> Path:
+    """Stage 1: the ROA blind agent and the height-map VAE on the stage-1 terrains (RoaRunner)."""
+    import envs
+    from mbc_rl.checkpoint import new_run_dir, resolve_checkpoint
+    from mbc_rl.runners.roa_runner import RoaRunner
+
+    cfg.seed = cfg.seed if args.seed is None else args.seed
+    seed_everything(cfg.seed)
+    num_envs = args.num_envs or cfg.runner.num_envs
+    experiment = cfg.runner.experiment_name
+    checkpoint = None
+    if args.resume:
+        checkpoint = resolve_checkpoint(args.log_dir, experiment, args.checkpoint, run_name=args.run_name or None)
+        log_dir = checkpoint.parent
+    else:
+        log_dir = new_run_dir(args.log_dir, experiment, args.run_name)
+    env_overrides = {"seed": cfg.seed, **parse_set_args(args.env_set)}
+    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=1, **env_overrides)
+    train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
+    runner = RoaRunner(env, train_dict, log_dir=str(log_dir), device=args.device)
+    runner.add_git_repo_to_log(__file__)
+    if checkpoint is not None:
+        runner.load(str(checkpoint))
+        print(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}", flush=True)
+    tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
+    write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
+    write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
+               else env.cfg)
+    print(f"[train] stage 1, task {args.task}, {num_envs} envs on {args.device}, logs in {log_dir}", flush=True)
+    runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
+    print(f"[train] done at iteration {runner.current_learning_iteration}; tau {runner.vae_trainer.tau} "
+          f"(paper {runner.vae_trainer.tau_paper})", flush=True)
+    return log_dir
+
+
+# Stage -> entry point. Stage 2 (the MultiAgentRunner) adds its entry here with the same signature.
+STAGES: dict[int, Callable[[argparse.Namespace, object], Path]] = {1: run_stage1}
+
+
+def main(argv: list[str] | None = None) -> Path:
+    args = parse_args(argv)
+    import envs
+
+    cfg = envs.get_task(args.task).train_cfg(stage=args.stage)
+    apply_overrides(cfg, parse_set_args(args.train_set))
+    return STAGES[args.stage](args, cfg)
+
+
+if __name__ == "__main__":
+    main()
