@@ -20,8 +20,8 @@ class SimCfg:
     decimation: int = 4  # policy at 50 Hz (same table)
     solver_iterations: int = 10
     ls_iterations: int = 20
-    nconmax: int = 48  # contacts per world; raise if the env reports a contact overflow
-    njmax: int = 160  # constraint rows per world; raise if the env reports an nefc overflow
+    nconmax: int = 64  # contacts per world; raise if the env reports a contact overflow
+    njmax: int = 320  # constraint rows per world; raise if the env reports an nefc overflow
     fault_check_interval: int = 50  # policy steps between (host-synchronising) overflow checks
     use_cuda_graph: bool = True  # capture the decimation loop on CUDA devices
 

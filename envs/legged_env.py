@@ -38,7 +38,6 @@ class LeggedEnv(VecEnv):
     def __init__(self, cfg: LeggedEnvCfg, num_envs: int, device: str = "cpu"):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-        wp.config.quiet = True
         wp.init()
         self.cfg = cfg
         self.num_envs = num_envs
@@ -251,7 +250,7 @@ class LeggedEnv(VecEnv):
         cur = self.curriculum
         if self._step_count > 0:
             walked = torch.norm(self.sim.qpos[env_ids, :2] - self.origins[env_ids, :2], dim=1)
-            commanded = torch.norm(self.commands[env_ids, :2], dim=1) * self.cfg.termination.episode_length_s * 0.5
+            commanded = torch.norm(self.commands[env_ids, :2], dim=1) * self.cfg.termination.episode_length_s
             self.origins[env_ids] = cur.update(env_ids, walked, commanded)
         else:
             self.origins[env_ids] = cur.origins(cur.levels[env_ids], cur.cols[env_ids])

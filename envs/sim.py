@@ -15,6 +15,7 @@ import torch
 import warp as wp
 
 wp.config.quiet = True  # kernel-cache chatter would bury the training log
+wp.config.log_level = wp.LOG_WARNING
 
 from configs.env import ControlCfg, SimCfg
 
@@ -27,7 +28,7 @@ OVERFLOW_FIXES = {
     mjw._src.types.OverflowType.BROADPHASE: "sim.nconmax",
     mjw._src.types.OverflowType.NARROWPHASE: "sim.nconmax",
     mjw._src.types.OverflowType.CCD: "sim.nconmax",
-    mjw._src.types.OverflowType.HFIELD: "sim.nconmax",
+    mjw._src.types.OverflowType.HFIELD: "terrain.horizontal_scale (coarser) or smaller robot collision geoms",
     mjw._src.types.OverflowType.NJMAX_NNZ: "sim.njmax",
 }
 
@@ -76,6 +77,7 @@ class Simulator:
         mjm.opt.ls_iterations = cfg.ls_iterations
         with wp.ScopedDevice(self.wp_device):
             self.model = mjw.put_model(mjm, batch_sizes={f: num_envs for f in BATCHED_MODEL_FIELDS})
+            self.model.opt.warn_overflow = 0  # no per-kernel printf floods: overflow_report() names the fix
             self.data = mjw.make_data(mjm, nworld=num_envs, nconmax=cfg.nconmax, njmax=cfg.njmax)
             n, j = num_envs, self.num_joints
             self._target_prev = wp.zeros((n, j), dtype=float)
@@ -180,6 +182,6 @@ class Simulator:
         names = []
         for flag, fix in OVERFLOW_FIXES.items():
             if bits & int(flag):
-                names.append(f"{flag.name} (raise {fix}: now nconmax={self.cfg.nconmax}, njmax={self.cfg.njmax})")
+                names.append(f"{flag.name} (fix: {fix}; now sim.nconmax={self.cfg.nconmax}, sim.njmax={self.cfg.njmax})")
         return "MuJoCo-Warp buffer overflow: " + "; ".join(names) if names else None
 
