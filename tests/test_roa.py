@@ -139,6 +139,12 @@ def test_gradients_reach_only_the_intended_parameters():
     assert grads_reached(alg) == {"backbone", "std", "priv_encoder", "critic"}
 
     zero_all_grads(alg)
+    with alg.actor.use_history_latent():  # a policy loss while acting on z_hist still trains only the policy
+        alg.actor(batch.observations, stochastic_output=True)
+        alg.actor.get_output_log_prob(batch.actions).mean().backward()
+    assert grads_reached(alg) == {"backbone", "std"}
+
+    zero_all_grads(alg)
     alg.history_encoder_losses(batch).backward()
     assert grads_reached(alg) == {"history_encoder"}
 
