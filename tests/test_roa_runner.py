@@ -175,6 +175,22 @@ def test_stage2_loads_the_blind_agent_vae_and_tau(trained_run):
     assert not agent.vae.training and not any(p.requires_grad for p in agent.vae.parameters())
 
 
+def test_stage2_blind_settings_load_into_a_fresh_roa_ppo(trained_run):
+    from configs.train import train_cfg
+    from mbc_rl.algorithms.roa_ppo import RoaPPO
+
+    runner, log_dir, _ = trained_run
+    cfg = train_cfg(stage=2).to_rsl_rl_dict()
+    cfg["multi_gpu"] = None
+    env = AgentActionObs(FakeLeggedEnv(num_envs=8))
+    alg, _ = quietly(RoaPPO.construct_algorithm, env.get_observations(), env, cfg, "cpu")
+    alg.load(ckpt.load_checkpoint(log_dir / "model_2.pt"), {"actor": True, "critic": True}, strict=True)
+    for (name, x), (_, y) in zip(alg.actor.state_dict().items(), runner.alg.actor.state_dict().items()):
+        assert torch.equal(x, y), name
+    assert alg.learning_rate == 1e-5 and alg.schedule == "fixed" and alg.action_penalty_coef == 0.0
+    assert alg.history_encoder_interval == 20 and alg.roa_reg_coef == pytest.approx(0.1)
+
+
 def test_a_rollout_with_an_external_perceptive_action(trained_run):
     runner, _, _ = trained_run
     env: AgentActionObs = runner.env
