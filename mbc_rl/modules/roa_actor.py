@@ -90,11 +90,10 @@ class RoaActor(MLPModel):
         estimator_dims: tuple[int, ...] | list[int] = (256, 128),
         history_encoder_cfg: dict | None = None,
     ) -> None:
-        # Dimensions come from the observation shapes; only the privileged slices are fixed by the env contract
+        # Set before the base init, which calls _get_obs_dim and _get_latent_dim (dims come from the obs shapes)
         self.proprio_key, self.history_key = proprio_key, history_key
         self.privileged_key, self.percep_action_key = privileged_key, percep_action_key
         self.latent_dim = latent_dim
-        self._get_obs_dim(obs, obs_groups, obs_set)
         super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
                          distribution_cfg)
         self.priv_encoder = MLP(self.env_param_dim, latent_dim, priv_encoder_dims, activation)
