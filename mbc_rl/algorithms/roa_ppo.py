@@ -52,6 +52,42 @@ def linear_ramp(it: int, start_it: int, num_its: int, start_value: float, end_va
     return start_value + fraction * (end_value - start_value)
 
 
+def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+    """rsl-rl PPO's minibatch terms for any `alg` (shared by both stages' agents): clipped surrogate, (clipped) value
+    loss, entropy, and the actor's mean action (for action penalties). Adapts a KL-adaptive learning rate first."""
+    obs = batch.observations
+    alg.actor(obs, stochastic_output=True)
+    log_prob = alg.actor.get_output_log_prob(batch.actions)
+    values = alg.critic(obs)
+    entropy = alg.actor.output_entropy.mean()
+    mean_actions = alg.actor.output_mean
+    if alg.desired_kl is not None and alg.schedule == "adaptive":
+        adapt_learning_rate(alg, batch.old_distribution_params, alg.actor.output_distribution_params)
+
+    ratio = torch.exp(log_prob - torch.squeeze(batch.old_actions_log_prob))
+    advantages = torch.squeeze(batch.advantages)
+    surrogate = torch.max(-advantages * ratio,
+                          -advantages * torch.clamp(ratio, 1.0 - alg.clip_param, 1.0 + alg.clip_param)).mean()
+    if alg.use_clipped_value_loss:
+        value_clipped = batch.values + (values - batch.values).clamp(-alg.clip_param, alg.clip_param)
+        value = torch.max((values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)).mean()
+    else:
+        value = (batch.returns - values).pow(2).mean()
+    return {"surrogate": surrogate, "value": value, "entropy": entropy, "mean_actions": mean_actions}
+
+
+def adapt_learning_rate(alg: PPO, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
+    """rsl-rl's KL-adaptive rule: /1.5 above 2 x desired KL, x1.5 below desired KL / 2, within [1e-5, 1e-2]."""
+    with torch.no_grad():
+        kl_mean = alg.actor.get_kl_divergence(old_params, new_params).mean().item()
+    if kl_mean > alg.desired_kl * 2.0:
+        alg.learning_rate = max(1e-5, alg.learning_rate / 1.5)
+    elif 0.0 < kl_mean < alg.desired_kl / 2.0:
+        alg.learning_rate = min(1e-2, alg.learning_rate * 1.5)
+    for group in alg.optimizer.param_groups:
+        group["lr"] = alg.learning_rate
+
+
 class RoaPPO(PPO):
     """PPO whose actor is a `RoaActor`; adds the ROA regularizer, history-encoder and estimator updates."""
 
@@ -133,23 +169,8 @@ class RoaPPO(PPO):
     def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """Every term of the PPO-iteration loss on one minibatch, with `total` (adapts the KL learning rate)."""
         obs = batch.observations
-        self.actor(obs, stochastic_output=True)
-        log_prob = self.actor.get_output_log_prob(batch.actions)
-        values = self.critic(obs)
-        entropy = self.actor.output_entropy.mean()
-        mean_actions = self.actor.output_mean
-        if self.desired_kl is not None and self.schedule == "adaptive":
-            self._adapt_learning_rate(batch.old_distribution_params, self.actor.output_distribution_params)
-
-        ratio = torch.exp(log_prob - torch.squeeze(batch.old_actions_log_prob))
-        advantages = torch.squeeze(batch.advantages)
-        surrogate = torch.max(-advantages * ratio,
-                              -advantages * torch.clamp(ratio, 1.0 - self.clip_param, 1.0 + self.clip_param)).mean()
-        if self.use_clipped_value_loss:
-            value_clipped = batch.values + (values - batch.values).clamp(-self.clip_param, self.clip_param)
-            value = torch.max((values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)).mean()
-        else:
-            value = (batch.returns - values).pow(2).mean()
+        terms = ppo_terms(self, batch)
+        surrogate, value, entropy, mean_actions = (terms[k] for k in ("surrogate", "value", "entropy", "mean_actions"))
 
         with torch.no_grad():
             z_hist = self.actor.history_latent(obs)
@@ -196,15 +217,7 @@ class RoaPPO(PPO):
         return loss.detach()
 
     def _adapt_learning_rate(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
-        """rsl-rl's KL-adaptive rule: /1.5 above 2 x desired KL, x1.5 below desired KL / 2, within [1e-5, 1e-2]."""
-        with torch.no_grad():
-            kl_mean = self.actor.get_kl_divergence(old_params, new_params).mean().item()
-        if kl_mean > self.desired_kl * 2.0:
-            self.learning_rate = max(1e-5, self.learning_rate / 1.5)
-        elif 0.0 < kl_mean < self.desired_kl / 2.0:
-            self.learning_rate = min(1e-2, self.learning_rate * 1.5)
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate
+        adapt_learning_rate(self, old_params, new_params)
 
     # --- checkpoint --------------------------------------------------------------------------------------------
     def save(self) -> dict:
