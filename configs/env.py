@@ -22,6 +22,8 @@ class SimCfg:
     ls_iterations: int = 20
     nconmax: int = 64  # contacts per world; raise if the env reports a contact overflow
     njmax: int = 320  # constraint rows per world; raise if the env reports an nefc overflow
+    fault_velocity: float = 100.0  # m/s or rad/s in any qvel entry: a blown-up world, reset as a fault
+    cone: str = "elliptic"  # friction cone; elliptic made hfield contact blow-ups ~5x rarer than pyramidal (DESIGN.md)
     fault_check_interval: int = 50  # policy steps between (host-synchronising) overflow checks
     use_cuda_graph: bool = True  # capture the decimation loop on CUDA devices
 
@@ -39,7 +41,7 @@ class ControlCfg:
 
 @dataclass
 class InitStateCfg:
-    base_height: float = 0.34  # spawn height above the tile's spawn point (falls ~4 cm onto its feet)
+    base_height: float = 0.42  # spawn height above the tile platform: clears fully stretched legs (0.45 m hip-to-sole)
     spawn_xy_range: float = 0.5  # m, uniform offset from the tile centre, inside its flat platform
     joint_pos_range: tuple[float, float] = (0.5, 1.5)  # x default ("Robot Domain Randomizations")
 

@@ -101,6 +101,7 @@ class LeggedEnv(VecEnv):
         self.origins = torch.zeros(n, 3, **f32)
         self.history = torch.zeros(n, self.cfg.obs.history_length, PROPRIO_DIM, **f32)
         self.nan_resets = torch.zeros((), dtype=torch.long, device=dev)
+        self.unstable_resets = torch.zeros((), dtype=torch.long, device=dev)
         self.gravity_world = torch.tensor([[0.0, 0.0, -1.0]], **f32).expand(n, 3)
         self._step_count = 0
         self._resample_every = max(1, int(round(self.cfg.commands.resampling_time / self.dt)))
@@ -151,7 +152,7 @@ class LeggedEnv(VecEnv):
         self.sim.step()
         self._step_count += 1
         self.episode_length_buf += 1
-        self.non_finite = self._sanitize_non_finite()
+        self.non_finite = self._sanitize_faults()
         self._refresh_state()
 
         self._update_commands()
@@ -167,6 +168,7 @@ class LeggedEnv(VecEnv):
             self._refresh_state()
         self.extras["log"]["/Curriculum/terrain_level"] = self.curriculum.mean_level()
         self.extras["log"]["/Faults/nan_resets"] = self.nan_resets.float()
+        self.extras["log"]["/Faults/unstable_resets"] = self.unstable_resets.float()
         self._check_overflow()
 
         self.last_actions.copy_(self.actions)
@@ -208,7 +210,7 @@ class LeggedEnv(VecEnv):
         fell = (torch.abs(self.roll) > t.max_roll) | (torch.abs(self.pitch) > t.max_pitch)
         if t.base_contact:
             fell |= torch.norm(self.base_force, dim=1) > t.base_contact_force
-        # a world reset for non-finite state ends its episode without a failure penalty
+        # a world reset for a simulator fault ends its episode without a failure penalty
         self.time_out_buf = (self.episode_length_buf >= self.max_episode_length) | self.non_finite
         self.terminated = fell & ~self.time_out_buf
         self.reset_buf = fell | self.time_out_buf
@@ -224,13 +226,16 @@ class LeggedEnv(VecEnv):
             head_force=self.head_force, terminated=self.terminated, dt=self.dt,
         )
 
-    def _sanitize_non_finite(self) -> torch.Tensor:
-        """Worlds whose state went NaN/inf are put back to the model defaults at once (no host read),
-        counted, and reset properly with the other done envs at the end of the step."""
-        bad = ~(torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(self.sim.qvel).all(dim=1))
+    def _sanitize_faults(self) -> torch.Tensor:
+        """Worlds whose state went NaN/inf or blew up (a velocity no Go2 can reach) are put back to the model
+        defaults at once (no host read), counted, and reset properly with the other done envs at the end of the step."""
+        qvel, limit = self.sim.qvel, self.cfg.sim.fault_velocity
+        finite = torch.isfinite(self.sim.qpos).all(dim=1) & torch.isfinite(qvel).all(dim=1)
+        bad = ~finite | (qvel.abs().amax(dim=1) > limit)
         self.sim.reset_worlds_masked(bad)
         self.sim.sensordata.nan_to_num_(0.0, 0.0, 0.0)
-        self.nan_resets += bad.sum()
+        self.nan_resets += (~finite).sum()
+        self.unstable_resets += (finite & bad).sum()
         return bad
 
     def _check_overflow(self) -> None:

@@ -75,6 +75,10 @@ class Simulator:
         mjm.opt.timestep = cfg.dt
         mjm.opt.iterations = cfg.solver_iterations
         mjm.opt.ls_iterations = cfg.ls_iterations
+        cones = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL, "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}
+        if cfg.cone not in cones:
+            raise ValueError(f"sim.cone must be one of {list(cones)}, got {cfg.cone!r}")
+        mjm.opt.cone = cones[cfg.cone]
         with wp.ScopedDevice(self.wp_device):
             self.model = mjw.put_model(mjm, batch_sizes={f: num_envs for f in BATCHED_MODEL_FIELDS})
             self.model.opt.warn_overflow = 0  # no per-kernel printf floods: overflow_report() names the fix

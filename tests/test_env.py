@@ -148,10 +148,20 @@ def test_injected_nan_resets_that_world_only():
     assert env.episode_length_buf.tolist() == [4, 4, 0, 4]
 
 
+def test_blown_up_world_is_reset_as_a_fault():
+    env = flat_env(3)
+    env.step(torch.zeros(3, 12))
+    env.sim.qvel[0, 10] = 5.0 * env.cfg.sim.fault_velocity  # finite, but no Go2 joint turns this fast
+    _, rew, done, extras = env.step(torch.zeros(3, 12))
+    assert done.tolist() == [True, False, False] and extras["time_outs"][0]
+    assert env.unstable_resets.item() == 1 and env.nan_resets.item() == 0
+    assert rew.abs().max() < 1.0 and env.sim.qvel.abs().max() < env.cfg.sim.fault_velocity
+
+
 def test_overflow_is_reported_with_the_field_to_raise():
     env = flat_env(4, **{"sim.nconmax": 1, "sim.fault_check_interval": 1})
     with pytest.warns(RuntimeWarning, match="sim.nconmax"):
-        for _ in range(3):
+        for _ in range(30):  # the robots land on their feet after ~10 steps
             env.step(torch.zeros(4, 12))
 
 
