@@ -50,7 +50,7 @@ def leg(name, front, left):
         <body name="{name}_thigh" pos="{vec((0, left * THIGH_Y, 0))}">
           <inertial pos="{vec((-0.00374, -0.0223 * left, -0.0327))}" mass="1.152" fullinertia="{thigh_i}"/>
           <joint name="{name}_thigh_joint" axis="0 1 0" range="{lo} {hi}"/>
-          <geom name="{name}_thigh" class="collision" type="capsule" size="0.02" fromto="0 0 -0.02 0 0 -0.19"/>
+          <geom name="{name}_thigh" class="visual" type="capsule" size="0.02" fromto="0 0 -0.02 0 0 -0.19"/>
           <body name="{name}_calf" pos="0 0 {-LINK}">
             <inertial pos="0.00629595 -0.000622121 -0.141417" mass="0.241352" fullinertia="{calf_i}"/>
             <joint name="{name}_calf_joint" axis="0 1 0" range="{CALF_RANGE[0]} {CALF_RANGE[1]}"/>
@@ -90,6 +90,11 @@ def main():
     <motor ctrllimited="true"/>
     <geom contype="0" conaffinity="1" condim="3" friction="0.4 0.005 0.0001" rgba="0.25 0.25 0.3 1"/>
     <default class="collision"/>
+    <!-- thighs collide with nothing: each robot-hfield pair costs a convex narrowphase, and the calf capsule
+         already covers the knee (dropping them made the hfield physics ~35% faster on the CPU) -->
+    <default class="visual">
+      <geom contype="0" conaffinity="0" group="1"/>
+    </default>
     <default class="foot">
       <geom type="sphere" size="0.022" rgba="0.1 0.1 0.1 1"/>
     </default>
