@@ -158,3 +158,4 @@ class LeggedEnvCfg:
     heightmap_noise: HeightNoiseCfg = field(default_factory=HeightNoiseCfg)
     perception_failure: PerceptionFailureCfg = field(default_factory=PerceptionFailureCfg)
     seed: int = 0
+    episode_log_interval: int = 10  # policy steps between per-term episode reward logs (device-side means)

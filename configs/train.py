@@ -189,9 +189,114 @@ def stage2_blind() -> BlindAgentCfg:
     return cfg
 
 
-def train_cfg(stage: int = 1) -> BlindAgentCfg:
-    """The task registry's training-config factory (envs/registry.py): the blind agent's settings for a stage."""
-    factories = {1: stage1_blind, 2: stage2_blind}
+# --- stage 2, "All Tasks train": the blind agent above plus the perceptive agent and the perception gate -------------
+# Tables: "PPO Parameters in Advanced Perceptual Policy Training" (stage-2 table, Perceptive Policy column unless
+# marked Blind), "Network Architecture" (Perceptive Policy column), the "Comparison" methods list and "Ablation
+# Studies". mbc_rl/runners/multi_agent_runner.py reads `Stage2Cfg.to_rsl_rl_dict()`.
+
+
+@dataclass
+class PerceptivePolicyCfg:
+    """The perceptive actor (mbc_rl/modules/perceptive_actor.py) on s_percep = [o_t, h_t, a_blind]."""
+
+    class_name: str = "mbc_rl.modules.perceptive_actor:PerceptiveActor"
+    hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])  # "Network Architecture": Actor (Percep.)
+    activation: str = "elu"  # (ours)
+    init_std: float = 0.5  # (ours) below rsl-rl's 1.0: its noise lands on top of a pretrained gait
+    obs_normalization: bool = False  # (ours) the env already scales every observation
+    zero_init_output: bool = True  # (ours) a_percep = 0 at the start: the sum begins as the pretrained blind agent
+
+
+@dataclass
+class PerceptivePpoCfg:
+    gamma: float = 0.99  # stage-2 table: Discount factor
+    lam: float = 0.95  # stage-2 table: GAE discount factor
+    num_learning_epochs: int = 5  # stage-2 table: Epochs per Rollout
+    num_mini_batches: int = 4  # stage-2 table: Minibatches per Epoch
+    entropy_coef: float = 0.01  # stage-2 table: Entropy Bonus
+    value_loss_coef: float = 1.0  # stage-2 table: Value Loss Coefficient
+    clip_param: float = 0.2  # stage-2 table: Clip range
+    learning_rate: float = 1e-4  # stage-2 table: Learning rate (Perceptive Policy), fixed ...
+    schedule: str = "fixed"  # ... ("Ablation Studies": adaptive rates were unstable here)
+    desired_kl: float = 0.01  # stage-1 table: Desired KL Divergence; used only by the adaptive-rate ablation
+    max_grad_norm: float = 1.0  # (ours) rsl-rl's default
+    use_clipped_value_loss: bool = True  # (ours) rsl-rl's default
+
+
+@dataclass
+class GateCfg:
+    """The perception-cooperation constraint: lambda_a x mean_i I_i sum_j mu_ij^2, I_i = [E_i <= tau]."""
+
+    action_penalty_coef: float = 0.01  # stage-2 table: Action Penalty Coefficient (Perceptive Policy), lambda_a
+    regularizer: bool = True  # False: lambda_a = 0, "Ours w/o Regularizer" ("Comparison" methods) = "Without VAE
+    #                           and cooperation regularization" ("Ablation Studies")
+    use_vae: bool = True  # False: no familiarity test, I_i = 1 for every sample (plain action penalty; DESIGN.md)
+    tau: float | None = None  # None: tau measured in stage 1 (the Method's max held-out error); a number overrides,
+    #                           e.g. 0.08 = stage-2 table: Reconstruction threshold
+
+
+@dataclass
+class Stage2Cfg:
+    """Everything stage 2 needs. `runner` is shared with `blind.runner` (one set of rollout/save settings)."""
+
+    stage: int = 2
+    seed: int = 1  # (ours)
+    blind: BlindAgentCfg = field(default_factory=stage2_blind)
+    percep_policy: PerceptivePolicyCfg = field(default_factory=PerceptivePolicyCfg)
+    percep_critic: CriticCfg = field(default_factory=CriticCfg)  # "Network Architecture": Critic (Perceptive Policy)
+    percep_ppo: PerceptivePpoCfg = field(default_factory=PerceptivePpoCfg)
+    gate: GateCfg = field(default_factory=GateCfg)
+    runner: RunnerCfg = field(default_factory=lambda: RunnerCfg(experiment_name="go2_mbc_stage2"))
+    stage1_experiment_name: str = "go2_mbc"  # where train.py looks for the latest stage-1 run by default
+    blind_pretrained: bool = True  # False: "Without pre-training the blind policy in the first stage" (Ablation)
+    adaptive_lr: bool = False  # True: "Our method with KL adaptive learning rate" (Ablation), both agents
+    percep_critic_from_blind: bool = True  # (ours) the perceptive critic starts as a copy of the blind critic
+
+    def __post_init__(self) -> None:
+        self.blind.runner = self.runner  # num_steps_per_env, num_envs, save_interval, obs lists: one source
+
+    def to_rsl_rl_dict(self, run_name: str = "") -> dict:
+        """The blind agent's rsl-rl dict at the top level (RoaPPO reads it as in stage 1) plus `percep`, `gate`."""
+        out = self.blind.to_rsl_rl_dict(run_name=run_name)
+        out.update(seed=self.seed, stage=self.stage)
+        schedule = "adaptive" if self.adaptive_lr else "fixed"
+        out["algorithm"]["schedule"] = schedule
+        p, g = self.percep_policy, self.gate
+        out["percep"] = {
+            "obs_groups": {"actor": ["proprio", "heightmap", "a_blind_now"], "critic": list(self.runner.critic_obs)},
+            "algorithm": {
+                "class_name": "mbc_rl.algorithms.perceptive_ppo:PerceptivePPO",
+                **dataclasses.asdict(self.percep_ppo),
+                "schedule": schedule,
+                "action_penalty_coef": g.action_penalty_coef if g.regularizer else 0.0,
+            },
+            "actor": {
+                "class_name": p.class_name,
+                "hidden_dims": list(p.hidden_dims),
+                "activation": p.activation,
+                "obs_normalization": p.obs_normalization,
+                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p.init_std},
+                "zero_init_output": p.zero_init_output,
+            },
+            "critic": dataclasses.asdict(self.percep_critic),
+        }
+        out["gate"] = {"mode": "vae" if g.use_vae else "always", "tau": g.tau, "regularizer": g.regularizer,
+                       "action_penalty_coef": out["percep"]["algorithm"]["action_penalty_coef"]}
+        out["blind_init"] = "pretrained" if self.blind_pretrained else "scratch"
+        out["percep_critic_init"] = "blind" if self.percep_critic_from_blind else "scratch"
+        out["stage1_experiment_name"] = self.stage1_experiment_name
+        return out
+
+
+def stage2_mbc() -> Stage2Cfg:
+    """Stage 2 as the paper trains it: pretrained blind agent, new perceptive agent, VAE gate, fixed rates."""
+    return Stage2Cfg()
+
+
+def train_cfg(stage: int = 1) -> BlindAgentCfg | Stage2Cfg:
+    """The task registry's training-config factory (envs/registry.py): stage 1's blind agent, or all of stage 2
+    (`Stage2Cfg.to_rsl_rl_dict()` keeps the blind agent's stage-2 dict at its top level)."""
+    factories = {1: stage1_blind, 2: stage2_mbc}
     if stage not in factories:
         raise ValueError(f"stage must be 1 or 2, got {stage}")
     return factories[stage]()

@@ -54,6 +54,12 @@ class TerrainHeightSampler:
         return torch.where(fu >= fv, lower, upper)
 
 
+def _ids_to_mask(env_ids: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:
+    mask = torch.zeros(num_envs, dtype=torch.bool, device=device)
+    mask[env_ids] = True
+    return mask
+
+
 def _uniform(lo: float, hi: float, shape, device, generator) -> torch.Tensor:
     return lo + (hi - lo) * torch.rand(shape, device=device, generator=generator)
 
@@ -127,11 +133,15 @@ class HeightMapSensor:
 
     def reset(self, env_ids: torch.Tensor) -> None:
         """Reset envs refresh at their next update; with stagger the one after comes 1..period_steps later."""
+        self.reset_masked(_ids_to_mask(env_ids, self.num_envs, self.device))
+
+    def reset_masked(self, mask: torch.Tensor) -> None:
+        """As `reset`, for a boolean mask [N]: no host read of which envs reset."""
         if self.noise_cfg.stagger:
-            lag = torch.randint(0, self.period_steps, (len(env_ids),), device=self.device, generator=self.generator)
-            self._countdown[env_ids] = -lag
+            lag = torch.randint(0, self.period_steps, (self.num_envs,), device=self.device, generator=self.generator)
         else:
-            self._countdown[env_ids] = 0
+            lag = torch.zeros(self.num_envs, dtype=torch.long, device=self.device)
+        self._countdown = torch.where(mask, -lag, self._countdown)
 
     def update(self, base_pos: torch.Tensor, base_yaw: torch.Tensor) -> torch.Tensor:
         """The sensor reading [N, P] for this policy step (call once per step)."""
@@ -171,7 +181,11 @@ class PerceptionFailure:
     def reset(self, env_ids: torch.Tensor, episode_length_s: float | None = None) -> None:
         """New episodes: draw each env's failure window ("random", its start capped by the episode length)
         or set the common one ("from_time")."""
-        n = len(env_ids)
+        self.reset_masked(_ids_to_mask(env_ids, self.num_envs, self.device), episode_length_s)
+
+    def reset_masked(self, mask: torch.Tensor, episode_length_s: float | None = None) -> None:
+        """As `reset`, for a boolean mask [N]: no host read of which envs reset."""
+        n = self.num_envs
         start = torch.full((n,), math.inf, device=self.device)
         end = torch.full((n,), math.inf, device=self.device)
         if self.cfg.mode == "from_time":
@@ -183,8 +197,8 @@ class PerceptionFailure:
             t0 = _uniform(lo, hi, (n,), self.device, self.generator)
             start = torch.where(fails, t0, start)
             end = torch.where(fails, t0 + self.cfg.duration_s, end)
-        self.off_start[env_ids] = start
-        self.off_end[env_ids] = end
+        self.off_start = torch.where(mask, start, self.off_start)
+        self.off_end = torch.where(mask, end, self.off_end)
 
     def is_available(self, episode_time_s: torch.Tensor) -> torch.Tensor:
         scheduled_off = (episode_time_s >= self.off_start) & (episode_time_s < self.off_end)

@@ -136,7 +136,7 @@ class LeggedEnv(VecEnv):
         return self.obs
 
     def reset(self) -> TensorDict:
-        self.reset_idx(torch.arange(self.num_envs, device=self.device))
+        self._reset_masked(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         self.sim.forward()
         self._refresh_state()
         self.obs = self._compute_observations()
@@ -161,11 +161,11 @@ class LeggedEnv(VecEnv):
         rewards = self.rewards.compute(self._reward_state())
 
         self.extras = {"time_outs": self.time_out_buf.clone(), "log": {}}
-        env_ids = self.reset_buf.nonzero(as_tuple=False).flatten()
-        if len(env_ids) > 0:
-            self.extras["log"].update(self.rewards.episode_log(env_ids, self.cfg.termination.episode_length_s))
-            self.reset_idx(env_ids)
-            self._refresh_state()
+        self.rewards.finish_episodes(self.reset_buf)
+        self._reset_masked(self.reset_buf)
+        self._refresh_state()
+        if self._step_count % self.cfg.episode_log_interval == 0:
+            self.extras["log"].update(self.rewards.episode_log(self.cfg.termination.episode_length_s))
         self.extras["log"]["/Curriculum/terrain_level"] = self.curriculum.mean_level()
         self.extras["log"]["/Faults/nan_resets"] = self.nan_resets.float()
         self.extras["log"]["/Faults/unstable_resets"] = self.unstable_resets.float()
@@ -179,24 +179,20 @@ class LeggedEnv(VecEnv):
 
     # --- per-step logic -----------------------------------------------------------------------
     def _update_commands(self) -> None:
-        due = (self.episode_length_buf % self._resample_every) == 0
-        self._resample_commands(due.nonzero(as_tuple=False).flatten())
+        self._resample_commands((self.episode_length_buf % self._resample_every) == 0)
         if self.cfg.commands.heading_command:
             err = wrap_to_pi(self.heading_target - self.yaw)
             self.commands[:, 2] = torch.clamp(self.cfg.commands.heading_stiffness * err, -1.0, 1.0)
 
-    def _resample_commands(self, env_ids: torch.Tensor) -> None:
-        k = len(env_ids)
-        if k == 0:
-            return
-        c = self.cfg.commands
-        u = lambda lo_hi: lo_hi[0] + (lo_hi[1] - lo_hi[0]) * torch.rand(k, device=self.device, generator=self.rng)  # noqa: E731
-        self.commands[env_ids, 0] = u(c.lin_vel_x)
-        self.commands[env_ids, 1] = u(c.lin_vel_y)
-        self.commands[env_ids, 2] = u(c.ang_vel_yaw)
-        self.heading_target[env_ids] = u(c.heading)
-        small = torch.norm(self.commands[env_ids, :2], dim=1) < c.small_command_threshold
-        self.commands[env_ids, :2] *= (~small).float().unsqueeze(1)
+    def _resample_commands(self, mask: torch.Tensor) -> None:
+        """New commands where `mask` [N] is set (drawn for all envs, kept where due: no host read)."""
+        c, n = self.cfg.commands, self.num_envs
+        u = lambda lo_hi: lo_hi[0] + (lo_hi[1] - lo_hi[0]) * torch.rand(n, device=self.device, generator=self.rng)  # noqa: E731
+        new = torch.stack([u(c.lin_vel_x), u(c.lin_vel_y), u(c.ang_vel_yaw)], dim=1)
+        small = torch.norm(new[:, :2], dim=1, keepdim=True) < c.small_command_threshold
+        new[:, :2] *= (~small).float()
+        self.commands = torch.where(mask[:, None], new, self.commands)
+        self.heading_target = torch.where(mask, u(c.heading), self.heading_target)
 
     def _push_robots(self) -> None:
         if not self.cfg.randomization.enabled or self.cfg.randomization.push_vel_xy <= 0.0:
@@ -248,44 +244,50 @@ class LeggedEnv(VecEnv):
 
     # --- resets -------------------------------------------------------------------------------
     def reset_idx(self, env_ids: torch.Tensor) -> None:
-        """Reset any subset of envs inside the batch: terrain level, state, randomization, buffers."""
-        k = len(env_ids)
-        if k == 0:
-            return
+        """Reset any subset of envs inside the batch (by index): terrain level, state, randomization, buffers."""
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[env_ids] = True
+        self._reset_masked(mask)
+
+    def _reset_masked(self, mask: torch.Tensor) -> None:
+        """Reset the envs where `mask` [N] is set. Everything is drawn for all envs and kept where the mask is
+        set, so the step never waits for the host to learn which envs finished."""
+        n, m1 = self.num_envs, mask[:, None]
         cur = self.curriculum
         if self._step_count > 0:
-            walked = torch.norm(self.sim.qpos[env_ids, :2] - self.origins[env_ids, :2], dim=1)
-            commanded = torch.norm(self.commands[env_ids, :2], dim=1) * self.cfg.termination.episode_length_s
-            self.origins[env_ids] = cur.update(env_ids, walked, commanded)
+            walked = torch.norm(self.sim.qpos[:, :2] - self.origins[:, :2], dim=1)
+            commanded = torch.norm(self.commands[:, :2], dim=1) * self.cfg.termination.episode_length_s
+            origins = cur.update_masked(mask, walked, commanded)
         else:
-            self.origins[env_ids] = cur.origins(cur.levels[env_ids], cur.cols[env_ids])
-        self.sim.reset_worlds(env_ids)
-        self.randomizer.sample(env_ids)
+            origins = cur.origins(cur.levels, cur.cols)
+        self.origins = torch.where(m1, origins, self.origins)
+        self.sim.reset_worlds_masked(mask)
+        self.randomizer.sample(mask)
 
         rand = lambda *s: torch.rand(*s, device=self.device, generator=self.rng)  # noqa: E731
         lo, hi = self.cfg.init_state.joint_pos_range
-        q = self.sim.qpos
         spread = self.cfg.init_state.spawn_xy_range
-        q[env_ids, 0:2] = self.origins[env_ids, :2] + (2.0 * rand(k, 2) - 1.0) * spread
-        q[env_ids, 2] = self.origins[env_ids, 2] + self.cfg.init_state.base_height
-        q[env_ids, 3:7] = yaw_quat((2.0 * rand(k) - 1.0) * math.pi)
-        q[env_ids, 7:] = self.default_joint_pos * (lo + (hi - lo) * rand(k, self.num_actions))
-        q[env_ids, 7:] = torch.max(torch.min(q[env_ids, 7:], self.soft_joint_limits[:, 1]), self.soft_joint_limits[:, 0])
-        self.sim.qvel[env_ids] = 0.0
-        self.sim.target_new[env_ids] = q[env_ids, 7:]
-        self.sim.target_prev[env_ids] = q[env_ids, 7:]
-
-        self.actions[env_ids] = 0.0
-        self.last_actions[env_ids] = 0.0
-        self.last_joint_vel[env_ids] = 0.0
-        self.last_torques[env_ids] = 0.0
-        self.sim.torques[env_ids] = 0.0
-        self.sim.sensordata[env_ids] = 0.0
-        self.episode_length_buf[env_ids] = 0
-        self._resample_commands(env_ids)
-        self.heightmap_sensor.reset(env_ids)
-        self.perception.reset(env_ids)
-        self.history[env_ids] = 0.0  # refilled from the first frame in _compute_observations
+        joints = self.default_joint_pos * (lo + (hi - lo) * rand(n, self.num_actions))
+        joints = torch.max(torch.min(joints, self.soft_joint_limits[:, 1]), self.soft_joint_limits[:, 0])
+        spawn = torch.cat([
+            self.origins[:, :2] + (2.0 * rand(n, 2) - 1.0) * spread,
+            self.origins[:, 2:3] + self.cfg.init_state.base_height,
+            yaw_quat((2.0 * rand(n) - 1.0) * math.pi),
+            joints,
+        ], dim=1)
+        sim = self.sim
+        sim.qpos.copy_(torch.where(m1, spawn, sim.qpos))
+        sim.qvel.masked_fill_(m1, 0.0)
+        sim.target_new.copy_(torch.where(m1, joints, sim.target_new))
+        sim.target_prev.copy_(torch.where(m1, joints, sim.target_prev))
+        sim.torques.masked_fill_(m1, 0.0)
+        sim.sensordata.masked_fill_(m1, 0.0)
+        for buf in (self.actions, self.last_actions, self.last_joint_vel, self.last_torques):
+            buf.masked_fill_(m1, 0.0)
+        self.episode_length_buf.masked_fill_(mask, 0)  # history is refilled from the first frame
+        self._resample_commands(mask)
+        self.heightmap_sensor.reset_masked(mask)
+        self.perception.reset_masked(mask)
 
     # --- observations -------------------------------------------------------------------------
     def _noise(self, shape: tuple[int, ...], level: float) -> torch.Tensor:

@@ -36,31 +36,33 @@ class DomainRandomizer:
         lo, hi = lo_hi
         return lo + (hi - lo) * torch.rand(*shape, device=self.sim.torch_device, generator=self.rng)
 
-    def sample(self, env_ids: torch.Tensor) -> None:
-        """Draw new parameters for `env_ids` and write them into the simulator."""
+    def sample(self, mask: torch.Tensor) -> None:
+        """Draw new parameters where `mask` [N] is set and write every env's into the simulator (no host read)."""
         if not self.cfg.enabled:
             return
-        k, c, sim = len(env_ids), self.cfg, self.sim
-        self.added_mass[env_ids] = self._uniform(c.added_mass, k)
-        self.com_offset[env_ids] = self._uniform(c.com_offset, k, 3) * c.com_offset_scale
-        self.friction[env_ids] = self._uniform(c.friction, k)
-        self.motor_strength[env_ids] = self._uniform(c.motor_strength, k, sim.num_joints)
-        self.kp_factor[env_ids] = self._uniform(c.kp_factor, k)
-        self.kd_factor[env_ids] = self._uniform(c.kd_factor, k)
-        self.delay_steps[env_ids] = torch.randint(0, self.max_delay_steps + 1, (k,), device=sim.torch_device,
-                                                  generator=self.rng, dtype=torch.int32)
-        self.apply(env_ids)
+        n, c, sim, m = self.sim.num_envs, self.cfg, self.sim, mask
+        pick = lambda new, old: torch.where(m.view(-1, *[1] * (old.dim() - 1)), new, old)  # noqa: E731
+        self.added_mass = pick(self._uniform(c.added_mass, n), self.added_mass)
+        self.com_offset = pick(self._uniform(c.com_offset, n, 3) * c.com_offset_scale, self.com_offset)
+        self.friction = pick(self._uniform(c.friction, n), self.friction)
+        self.motor_strength = pick(self._uniform(c.motor_strength, n, sim.num_joints), self.motor_strength)
+        self.kp_factor = pick(self._uniform(c.kp_factor, n), self.kp_factor)
+        self.kd_factor = pick(self._uniform(c.kd_factor, n), self.kd_factor)
+        delay = torch.randint(0, self.max_delay_steps + 1, (n,), device=sim.torch_device, generator=self.rng,
+                              dtype=torch.int32)
+        self.delay_steps = pick(delay, self.delay_steps)
+        self.apply()
 
-    def apply(self, env_ids: torch.Tensor) -> None:
-        """Write the current parameters of `env_ids` into the per-world model and PD buffers."""
+    def apply(self) -> None:
+        """Write the current parameters of every env into the per-world model and PD buffers."""
         sim, b = self.sim, self.base_body
-        sim.body_mass[env_ids, b] = sim.default_body_mass[b] + self.added_mass[env_ids]
-        sim.body_ipos[env_ids, b] = sim.default_body_ipos[b] + self.com_offset[env_ids]
-        sim.geom_friction[env_ids, self.terrain_geom, 0] = self.friction[env_ids]
-        sim.motor_strength[env_ids] = self.motor_strength[env_ids]
-        sim.kp[env_ids] = self.control.kp * self.kp_factor[env_ids, None]
-        sim.kd[env_ids] = self.control.kd * self.kd_factor[env_ids, None]
-        sim.delay_steps[env_ids] = self.delay_steps[env_ids]
+        sim.body_mass[:, b] = sim.default_body_mass[b] + self.added_mass
+        sim.body_ipos[:, b] = sim.default_body_ipos[b] + self.com_offset
+        sim.geom_friction[:, self.terrain_geom, 0] = self.friction
+        sim.motor_strength.copy_(self.motor_strength)
+        sim.kp.copy_(self.control.kp * self.kp_factor[:, None].expand_as(sim.kp))
+        sim.kd.copy_(self.control.kd * self.kd_factor[:, None].expand_as(sim.kd))
+        sim.delay_steps.copy_(self.delay_steps)
 
     def env_params(self) -> torch.Tensor:
         """e_t [N, 20]: the sampled parameters, scaled to order one."""

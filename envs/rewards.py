@@ -122,6 +122,8 @@ class RewardManager:
             raise KeyError(f"reward weights without a _reward_<name> function: {missing}")
         self.functions = {n: globals()[f"_reward_{n}"] for n in self.scales}
         self.episode_sums = {n: torch.zeros(num_envs, device=device) for n in self.scales}
+        self.finished_sums = {n: torch.zeros((), device=device) for n in self.scales}
+        self.finished_count = torch.zeros((), device=device)
 
     def compute(self, s: RewardState) -> torch.Tensor:
         total = torch.zeros(s.actions.shape[0], device=s.actions.device)
@@ -133,10 +135,19 @@ class RewardManager:
             total.clamp_(min=0.0)
         return total
 
-    def episode_log(self, env_ids: torch.Tensor, episode_length_s: float) -> dict[str, torch.Tensor]:
-        """Mean per-second episode sums of the finished envs, then zero them."""
-        log = {}
+    def finish_episodes(self, done: torch.Tensor) -> None:
+        """Move the running sums of the envs where `done` [N] is set into the finished-episode totals."""
+        d = done.float()
         for name, sums in self.episode_sums.items():
-            log[f"/Episode_Reward/{name}"] = torch.mean(sums[env_ids]) / episode_length_s
-            sums[env_ids] = 0.0
+            self.finished_sums[name] += torch.sum(sums * d)
+            sums.mul_(1.0 - d)
+        self.finished_count += d.sum()
+
+    def episode_log(self, episode_length_s: float) -> dict[str, torch.Tensor]:
+        """Mean per-second episode sums over the episodes finished since the last call (device tensors)."""
+        count = self.finished_count.clamp(min=1.0)
+        log = {f"/Episode_Reward/{n}": total / count / episode_length_s for n, total in self.finished_sums.items()}
+        for total in self.finished_sums.values():
+            total.zero_()
+        self.finished_count.zero_()
         return log

@@ -303,13 +303,22 @@ class TerrainCurriculum:
 
     def update(self, env_ids: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> torch.Tensor:
         """Promote envs that walked past half a tile, demote those under half the commanded distance; returns their origins."""
-        if self.enabled and env_ids.numel() > 0:
+        mask = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        mask[env_ids] = True
+        walked = torch.zeros(self.num_envs, device=self.device)
+        commanded = torch.zeros(self.num_envs, device=self.device)
+        walked[env_ids], commanded[env_ids] = distance_walked, commanded_distance
+        return self.update_masked(mask, walked, commanded)[env_ids]
+
+    def update_masked(self, mask: torch.Tensor, distance_walked: torch.Tensor, commanded_distance: torch.Tensor) -> torch.Tensor:
+        """As `update` for a boolean mask [N] and per-env distances [N] (no host read); returns every env's origin."""
+        if self.enabled:
             up = distance_walked > self.terrain.cfg.tile_size / 2
             down = (distance_walked < 0.5 * commanded_distance) & ~up
-            levels = self.levels[env_ids] + up.long() - down.long()
-            levels = torch.where(levels >= self.num_rows, self._randint(self.num_rows, levels.numel()), levels.clamp(min=0))
-            self.levels[env_ids] = levels
-        return self.env_origins(env_ids)
+            levels = self.levels + up.long() - down.long()
+            levels = torch.where(levels >= self.num_rows, self._randint(self.num_rows, self.num_envs), levels.clamp(min=0))
+            self.levels = torch.where(mask, levels, self.levels)
+        return self.origins(self.levels, self.cols)
 
     def mean_level(self) -> torch.Tensor:
         return self.levels.float().mean()

@@ -123,8 +123,11 @@ def test_termination_rules():
     _, rew, done, extras = env.step(torch.zeros(3, 12))
     assert done.tolist() == [True, True, False]
     assert extras["time_outs"].tolist() == [False, True, False]
-    assert "/Episode_Reward/termination" in extras["log"]
     assert env.episode_length_buf[0] == 0 and env.episode_length_buf[2] == 2
+    assert env.rewards.finished_count.item() == 2  # both finished episodes wait for the next episode log
+    while env._step_count % env.cfg.episode_log_interval != 0:
+        _, _, _, extras = env.step(torch.zeros(3, 12))
+    assert extras["log"]["/Episode_Reward/termination"].item() < 0
 
 
 def test_random_actions_no_nan_on_stage2_terrain():

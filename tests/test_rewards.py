@@ -110,9 +110,12 @@ def test_manager_scales_by_dt_and_sums_episodes():
     limits_term = R._reward_dof_pos_limits(s, cfg) * -13.0
     expected = (torch.tensor([2.0 - 5.0, 2.0]) + limits_term) * 0.02
     torch.testing.assert_close(total, expected)
-    log = mgr.episode_log(torch.tensor([0]), episode_length_s=20.0)
+    mgr.finish_episodes(torch.tensor([True, False]))
+    log = mgr.episode_log(episode_length_s=20.0)
     assert log["/Episode_Reward/termination"].item() == pytest.approx(-5.0 * 0.02 / 20.0)
+    assert log["/Episode_Reward/tracking_lin_vel"].item() == pytest.approx(1.5 * 0.02 / 20.0)
     assert mgr.episode_sums["termination"][0] == 0.0 and mgr.episode_sums["tracking_lin_vel"][1] > 0
+    assert mgr.finished_count.item() == 0.0  # the log call starts a new averaging window
 
 
 def test_unknown_reward_name_is_an_error():
