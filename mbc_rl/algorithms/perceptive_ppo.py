@@ -1,0 +1,74 @@
+"""The perceptive agent's PPO (stage 2): rsl-rl PPO plus the perception-cooperation penalty.
+
+    L_percep = L_surrogate + lambda_v L_value - lambda_e H + lambda_a P,   P = mean_i I_i sum_j mu_ij^2
+
+The PPO terms are the ones the blind agent uses (`ppo_terms` in roa_ppo.py, rsl-rl's formulas); rollout, storage,
+returns and checkpoints are rsl-rl's PPO unchanged. I_i is read from the stored observations (`gate_key`), written
+once per sample at collection time by the runner (mbc_rl/algorithms/perception_gate.py). One Adam over the actor and
+the critic, a fixed learning rate by default (table "PPO Parameters in Advanced Perceptual Policy Training").
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+
+from mbc_rl.algorithms.perception_gate import gated_action_penalty
+from mbc_rl.algorithms.roa_ppo import ppo_terms
+from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+
+GATE_KEY = "percep_gate"  # I_i per sample, in the perceptive agent's observations
+
+
+class PerceptivePPO(PPO):
+    """PPO whose loss adds lambda_a x the gated action penalty P on the actor's mean action."""
+
+    def __init__(
+        self,
+        actor: MLPModel,
+        critic: MLPModel,
+        storage: RolloutStorage,
+        action_penalty_coef: float = 0.01,
+        gate_key: str = GATE_KEY,
+        multi_gpu_cfg: dict | None = None,
+        rnd_cfg: dict | None = None,
+        symmetry_cfg: dict | None = None,
+        **ppo_kwargs,
+    ) -> None:
+        # The update loop below is single-process and has no RND/symmetry terms: refuse rather than ignore
+        if multi_gpu_cfg is not None or rnd_cfg or symmetry_cfg:
+            raise ValueError("PerceptivePPO supports neither multi-GPU, RND nor symmetry augmentation")
+        super().__init__(actor, critic, storage, **ppo_kwargs)
+        self.action_penalty_coef = action_penalty_coef
+        self.gate_key = gate_key
+
+    def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        """Every term of the loss on one minibatch, with `total`; adapts a KL-adaptive learning rate."""
+        terms = ppo_terms(self, batch)
+        gate = batch.observations[self.gate_key]
+        penalty = gated_action_penalty(terms["mean_actions"], gate)
+        total = (terms["surrogate"] + self.value_loss_coef * terms["value"] - self.entropy_coef * terms["entropy"]
+                 + self.action_penalty_coef * penalty)
+        return {"total": total, "surrogate": terms["surrogate"], "value": terms["value"], "entropy": terms["entropy"],
+                "action_penalty": penalty, "gate_rate": gate.float().mean()}
+
+    def update(self) -> dict[str, float]:
+        sums: dict[str, torch.Tensor] = {}
+        num_updates = 0
+        for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+            losses = self.ppo_losses(batch)
+            self.optimizer.zero_grad()
+            losses.pop("total").backward()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+            nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+            for key, value in losses.items():
+                sums[key] = sums.get(key, 0.0) + value.detach()
+            num_updates += 1
+        obs = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs)
+        self.critic.update_normalization(obs)
+        self.storage.clear()
+        return {key: (value / num_updates).item() for key, value in sums.items()}

@@ -1,0 +1,100 @@
+"""The perceptive agent's actor (stage 2): s_percep = [o_t, h_t, a_blind] -> a_percep (MBC paper, "Action Space &
+State Space"; table "Network Architecture", Perceptive Policy: [512, 256, 128]).
+
+rsl-rl's `MLPModel` on three observation groups in a fixed order (proprio, heightmap, the blind agent's action of
+this step), plus two choices of ours:
+- the mean head's last layer starts at zero, so a_percep = 0 at the first stage-2 step and the summed controller is
+  exactly the pretrained blind one; the perceptive agent grows its share from there;
+- the export (`as_jit` / `as_onnx`) takes the three inputs by name, for the two-agent controller
+  (mbc_rl/modules/mbc_policy.py).
+The critic is rsl-rl's stock `MLPModel` on the global state.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn as nn
+from tensordict import TensorDict
+
+from rsl_rl.models import MLPModel
+
+BLIND_ACTION_NOW_KEY = "a_blind_now"  # the blind actor's mean action of this step (docs/DESIGN.md, stage 2)
+
+
+class PerceptiveActor(MLPModel):
+    """Gaussian policy on [o_t, h_t, a_blind_now]; a zero-initialised mean head (optional)."""
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
+        activation: str = "elu",
+        obs_normalization: bool = False,
+        distribution_cfg: dict | None = None,
+        proprio_key: str = "proprio",
+        heightmap_key: str = "heightmap",
+        blind_action_key: str = BLIND_ACTION_NOW_KEY,
+        zero_init_output: bool = True,
+    ) -> None:
+        roles = [proprio_key, heightmap_key, blind_action_key]
+        if list(obs_groups[obs_set]) != roles:
+            raise ValueError(f"obs_groups['{obs_set}'] must be exactly {roles} (the export's input order), "
+                             f"got {obs_groups[obs_set]}")
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
+                         distribution_cfg)
+        self.proprio_key, self.heightmap_key, self.blind_action_key = roles
+        self.input_dims = [obs[k].shape[-1] for k in roles]
+        if zero_init_output:
+            last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+
+    @torch.no_grad()
+    def deploy_forward(self, obs: TensorDict) -> torch.Tensor:
+        """Mean action from an observation TensorDict (evaluation, play)."""
+        return self(obs)
+
+    def as_jit(self) -> nn.Module:
+        return PerceptiveDeployPolicy(self)
+
+    def as_onnx(self, verbose: bool = False) -> nn.Module:
+        return PerceptiveDeployPolicy(self)
+
+
+class PerceptiveDeployPolicy(nn.Module):
+    """(proprio, heightmap, a_blind) -> mean perceptive action. A height map of zeros is a valid input (lidar off)."""
+
+    is_recurrent: bool = False
+
+    def __init__(self, actor: PerceptiveActor) -> None:
+        super().__init__()
+        self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
+        self.mlp = copy.deepcopy(actor.mlp)
+        self.deterministic_output = actor.distribution.as_deterministic_output_module() if actor.distribution \
+            is not None else nn.Identity()
+        self.proprio_dim, self.heightmap_dim, self.blind_action_dim = actor.input_dims
+
+    def forward(self, proprio: torch.Tensor, heightmap: torch.Tensor, a_blind: torch.Tensor) -> torch.Tensor:
+        x = self.obs_normalizer(torch.cat([proprio, heightmap, a_blind], dim=-1))
+        return self.deterministic_output(self.mlp(x))
+
+    @torch.jit.export
+    def reset(self) -> None:
+        """Stateless policy: nothing to reset (kept for rsl-rl's exporter interface)."""
+
+    def get_dummy_inputs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return (torch.zeros(1, self.proprio_dim), torch.zeros(1, self.heightmap_dim),
+                torch.zeros(1, self.blind_action_dim))
+
+    @property
+    def input_names(self) -> list[str]:
+        return ["proprio", "heightmap", "a_blind"]
+
+    @property
+    def output_names(self) -> list[str]:
+        return ["a_percep"]

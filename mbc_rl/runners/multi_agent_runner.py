@@ -1,0 +1,349 @@
+"""Stage 2 ("All Tasks train"): the stage-1 blind agent plus a new perceptive agent, trained together MAPPO-style.
+
+Two agents, each with its own actor, critic, rollout storage, advantages, Adam and fixed learning rate (CTDE):
+- blind: `RoaPPO` (stage 1's algorithm, the stage-2 table's Blind column), `self.alg`; its weights come from a
+  stage-1 checkpoint (or from scratch, an ablation); ROA losses and the every-20-iterations history-encoder cadence
+  as in stage 1;
+- perceptive: `PerceptivePPO` (rsl-rl PPO + the gated action penalty), `self.percep_alg`, a new `PerceptiveActor`.
+
+Per step t (docs/DESIGN.md, "Stage 2: MAPPO and the perception gate"):
+    a_blind  ~ pi_blind(o_t, v_hat, z, a_percep = mean a_percep_{t-1})      sampled first
+    a_percep ~ pi_percep(o_t, h_t, a_blind_now = mean a_blind_t)            I_t = [E(h_t) <= tau] stored with it
+    env.step(a_blind + a_percep); both agents store the env's reward
+Both critics read [o_t, v_t, e_t, h_t, a_percep, a_blind] with a_percep = the perceptive mean of t-1 and a_blind =
+the applied blind action of t-1 (zero after a reset). The frozen stage-1 VAE and tau live in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from configs.terrain import TERRAIN_TYPES
+from mbc_rl.algorithms.perception_gate import GateStatistics, PerceptionGate
+from mbc_rl.algorithms.perceptive_ppo import GATE_KEY, PerceptivePPO
+from mbc_rl.algorithms.roa_ppo import RoaPPO
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, atomic_save, checkpoints_in, load_checkpoint, resolve_checkpoint
+from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT, MbcDeployPolicy, MbcPolicy
+from mbc_rl.modules.perceptive_actor import BLIND_ACTION_NOW_KEY
+from mbc_rl.runners.roa_runner import PERCEP_ACTION_KEY, AgentActionObs, RoaRunner
+from rsl_rl.env import VecEnv
+from rsl_rl.utils import check_nan, resolve_callable
+
+ARCHITECTURE_KEYS = ("obs_groups", "actor", "critic")
+
+
+class MultiAgentActionObs(AgentActionObs):
+    """AgentActionObs that also records the perceptive agent's action, for the next step's `a_percep` key."""
+
+    def step(self, actions: torch.Tensor, a_blind: torch.Tensor | None = None, a_percep: torch.Tensor | None = None):
+        obs, rewards, dones, extras = super().step(actions, a_blind=a_blind)
+        if a_percep is not None:
+            self.a_percep = torch.where(dones.view(-1, 1).bool(), torch.zeros_like(a_percep), a_percep.to(self.device))
+            obs[PERCEP_ACTION_KEY] = self.a_percep  # `obs` is the wrapper's own shallow copy
+        return obs, rewards, dones, extras
+
+
+def needs_stage1(train_cfg: dict) -> bool:
+    """A stage-1 checkpoint is needed for a pretrained blind agent or for the VAE gate."""
+    return train_cfg["blind_init"] == "pretrained" or train_cfg["gate"]["mode"] == "vae"
+
+
+def resolve_stage1_checkpoint(log_root: str | os.PathLike, experiment_name: str, given: str | None = None) -> Path:
+    """`given` (a model_<k>.pt or a run directory: its latest) or the latest stage-1 checkpoint; format checked."""
+    if given is None:
+        try:
+            path = resolve_checkpoint(log_root, experiment_name)
+        except FileNotFoundError:
+            raise FileNotFoundError(
+                f"no stage-1 checkpoint under {Path(log_root) / experiment_name}: train stage 1 first "
+                f"(python train.py --task go2_mbc --stage 1 --log-dir {log_root}) or pass --stage1-checkpoint PATH"
+            ) from None
+    elif Path(given).is_dir():
+        found = checkpoints_in(given)
+        if not found:
+            raise FileNotFoundError(f"--stage1-checkpoint {given}: the directory holds no model_<k>.pt")
+        path = found[-1][1]
+    elif Path(given).is_file():
+        path = Path(given)
+    else:
+        raise FileNotFoundError(f"--stage1-checkpoint {given}: no such file or directory")
+    fmt = load_checkpoint(path, map_location="cpu").get("format")
+    if fmt != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path} is not a stage-1 checkpoint ({CHECKPOINT_FORMAT}, got {fmt!r}); "
+                         "pass a model_<k>.pt written by `train.py --stage 1`")
+    return path
+
+
+def adopt_architecture(train_cfg: dict, state: dict) -> dict:
+    """Take the network shapes from a checkpoint so its weights load: a stage-1 one gives the VAE (and the blind
+    agent's actor, critic and obs groups when it is pretrained); a stage-2 one (resume) gives everything."""
+    saved = state["train_cfg"]
+    if state.get("format") == CHECKPOINT_FORMAT:
+        if train_cfg["blind_init"] == "pretrained":
+            train_cfg.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
+    elif state.get("format") == MULTI_AGENT_FORMAT:
+        train_cfg.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
+        train_cfg["percep"].update({key: copy.deepcopy(saved["percep"][key]) for key in ARCHITECTURE_KEYS})
+    else:
+        raise ValueError(f"unknown checkpoint format {state.get('format')!r}")
+    vae_config = state["vae_config"]
+    train_cfg["vae"]["model"] = {key: copy.deepcopy(vae_config[key]) for key in ("latent_dim", "hidden_dims",
+                                                                                  "activation")}
+    return train_cfg
+
+
+def tile_type_table(env: VecEnv) -> torch.Tensor | None:
+    """The terrain grid's tile types [rows, cols] (indices into TERRAIN_TYPES) on the curriculum's device, or None
+    for an env without a terrain grid and curriculum."""
+    terrain, curriculum = getattr(env, "terrain", None), getattr(env, "curriculum", None)
+    if terrain is None or curriculum is None or getattr(terrain, "tile_type_ids", None) is None:
+        return None
+    return torch.as_tensor(terrain.tile_type_ids, dtype=torch.long, device=curriculum.cols.device)
+
+
+class MultiAgentRunner(RoaRunner):
+    """RoaRunner's blind agent (`alg`) plus the perceptive agent (`percep_alg`), the frozen VAE and the gate.
+
+    Build with `stage1_checkpoint` for a new run, or without it and then `load()` a stage-2 checkpoint (resume; pass
+    `adopt_architecture(train_cfg, state)` as train_cfg). `train_cfg` is `configs.train.Stage2Cfg.to_rsl_rl_dict()`.
+    """
+
+    alg: RoaPPO  # the blind agent, as in stage 1
+    percep_alg: PerceptivePPO
+
+    def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu",
+                 stage1_checkpoint: str | os.PathLike | None = None) -> None:
+        stage1 = load_checkpoint(stage1_checkpoint, map_location=device) if stage1_checkpoint is not None else None
+        if stage1 is not None:
+            if stage1.get("format") != CHECKPOINT_FORMAT:
+                raise ValueError(f"{stage1_checkpoint} is not a stage-1 checkpoint (format {stage1.get('format')!r})")
+            train_cfg = adopt_architecture(train_cfg, stage1)
+        env = env if isinstance(env, MultiAgentActionObs) else MultiAgentActionObs(env)
+        super().__init__(env, train_cfg, log_dir, device)
+        self.vae.freeze()  # a fixed familiarity test in stage 2, never trained
+        # Without the VAE gate, the VAE only reports errors, and only once a stage-1 one is loaded
+        mode = self.cfg["gate"]["mode"]
+        self.gate = PerceptionGate(self.vae if mode == "vae" else None, tau=None, mode=mode)
+        self.gate_stats = GateStatistics(len(TERRAIN_TYPES), self.device)
+        self.tile_types = tile_type_table(self.env)  # for the per-terrain gate logs
+
+        obs = self.env.get_observations().to(self.device)
+        zeros = torch.zeros(self.env.num_envs, device=self.device)
+        percep_obs = self.perceptive_obs(obs, torch.zeros_like(obs[PERCEP_ACTION_KEY]), zeros)
+        percep_cfg = {**self.cfg["percep"], "num_steps_per_env": self.cfg["num_steps_per_env"],
+                      "multi_gpu": self.cfg["multi_gpu"]}
+        alg_class = resolve_callable(percep_cfg["algorithm"]["class_name"])
+        self.percep_alg = alg_class.construct_algorithm(percep_obs, self.env, percep_cfg, self.device)
+        if not isinstance(self.percep_alg, PerceptivePPO):
+            raise TypeError(f"percep.algorithm must be a PerceptivePPO, got {type(self.percep_alg).__name__}")
+        self.cfg["percep"]["obs_groups"] = percep_cfg["obs_groups"]
+        self.obs_shapes = {key: tuple(value.shape[1:]) for key, value in percep_obs.items()}  # both agents' keys
+        self.initialized_from: str | None = None
+        self.stage1_info: dict = {}
+        if stage1 is not None:
+            self.load_stage1(stage1, str(stage1_checkpoint))
+        elif not needs_stage1(self.cfg):
+            self.initialized_from = "scratch"
+        if self.cfg["percep_critic_init"] == "blind":
+            self._copy_blind_critic()
+
+    # --- initialisation -------------------------------------------------------------------------------------------
+    def load_stage1(self, state: dict, source: str = "") -> None:
+        """Blind actor + critic (if pretrained), the VAE and tau from a stage-1 checkpoint; fresh optimizers."""
+        if self.cfg["blind_init"] == "pretrained":
+            self.alg.load(state, {"actor": True, "critic": True}, strict=True)
+        self.vae.load_state_dict(state["vae_state_dict"])
+        self.gate.vae = self.vae.freeze()
+        self.vae_trainer.tau, self.vae_trainer.tau_stats = state["vae_tau"], dict(state.get("vae_tau_stats", {}))
+        configured = self.cfg["gate"]["tau"]
+        if configured is None and state["vae_tau"] is None:
+            raise ValueError(f"{source} has no measured tau (stage 1 never saw held-out maps); set gate.tau")
+        self.gate.tau = float(configured if configured is not None else state["vae_tau"])
+        self.stage1_info = {"checkpoint": source, "iteration": state["iter"], "tau_measured": state["vae_tau"],
+                            "tau_paper": state.get("vae_tau_paper"), "tau_source": "config" if configured is not None
+                            else "stage1"}
+        self.initialized_from = source or "stage1"
+
+    def _copy_blind_critic(self) -> None:
+        blind_groups, percep_groups = self.cfg["obs_groups"]["critic"], self.cfg["percep"]["obs_groups"]["critic"]
+        if blind_groups != percep_groups or self.cfg["critic"] != self.cfg["percep"]["critic"]:
+            raise ValueError("percep_critic_from_blind needs the two critics to match: blind "
+                             f"{blind_groups} {self.cfg['critic']} vs perceptive {percep_groups} "
+                             f"{self.cfg['percep']['critic']}")
+        self.percep_alg.critic.load_state_dict(self.alg.critic.state_dict())
+
+    def _check_ready(self) -> None:
+        if self.initialized_from is None:
+            raise RuntimeError("the stage-2 runner has no initial weights: pass stage1_checkpoint= (a new run) or "
+                               "load() a stage-2 checkpoint (resume)")
+        if not self.gate.ready:
+            raise RuntimeError("the perception gate has no tau: load a stage-1 checkpoint or set gate.tau")
+
+    # --- one step of both agents ----------------------------------------------------------------------------------
+    def perceptive_obs(self, obs: TensorDict, a_blind_now: torch.Tensor, gate: torch.Tensor) -> TensorDict:
+        """The perceptive agent's view: the env's groups plus this step's blind mean action and the gate I_t."""
+        out = obs.copy()  # shallow: the blind agent's stored TensorDict keeps its own keys
+        out[BLIND_ACTION_NOW_KEY] = a_blind_now
+        out[GATE_KEY] = gate
+        return out
+
+    def act(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(a_blind, a_percep) sampled in the stage-2 order, and the perceptive mean (next step's a_percep)."""
+        a_blind = self.alg.act(obs)
+        blind_mean = self.alg.actor.output_mean
+        gate, errors = self.gate(obs[self.heightmap_key])
+        a_percep = self.percep_alg.act(self.perceptive_obs(obs, blind_mean, gate))
+        percep_mean = self.percep_alg.actor.output_mean
+        self.gate_stats.add(gate, errors, percep_mean, self.env_tile_types())
+        return a_blind, a_percep, percep_mean
+
+    def env_tile_types(self) -> torch.Tensor | None:
+        """Each env's current tile type [N] (None without a terrain grid)."""
+        if self.tile_types is None:
+            return None
+        return self.tile_types[self.env.curriculum.levels, self.env.curriculum.cols]
+
+    def collect_rollout(self, obs: TensorDict) -> TensorDict:
+        """num_steps_per_env steps into both storages, then both agents' returns; returns the last observation."""
+        with torch.inference_mode():
+            for _ in range(self.cfg["num_steps_per_env"]):
+                a_blind, a_percep, percep_mean = self.act(obs)
+                obs, rewards, dones, extras = self.env.step((a_blind + a_percep).to(self.env.device),
+                                                            a_blind=a_blind, a_percep=percep_mean)
+                if self.cfg.get("check_for_nan", True):
+                    check_nan(obs, rewards, dones)
+                obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+                self.alg.process_env_step(obs, rewards, dones, extras)  # cooperative: one reward for both
+                self.percep_alg.process_env_step(obs, rewards, dones, extras)
+                self.logger.process_env_step(rewards, dones, extras)
+            self.alg.compute_returns(obs)
+            self.percep_alg.compute_returns(obs)
+        return obs
+
+    # --- training loop --------------------------------------------------------------------------------------------
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        self._check_ready()
+        if init_at_random_ep_len:
+            self.env.episode_length_buf = torch.randint_like(
+                self.env.episode_length_buf, high=int(self.env.max_episode_length)
+            )
+        obs = self.env.get_observations().to(self.device)
+        self.alg.train_mode()
+        self.percep_alg.train_mode()
+        self.logger.init_logging_writer()
+        start_it = self.current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        for it in range(start_it, total_it):
+            start = time.time()
+            self.alg.begin_iteration(it)
+            self.gate_stats.reset()
+            obs = self.collect_rollout(obs)
+            collect_time = time.time() - start
+            start = time.time()
+            scalars = self._agent_scalars()
+            loss_dict = {f"blind/{k}": v for k, v in self.alg.update().items()}
+            loss_dict.update({f"percep/{k}": v for k, v in self.percep_alg.update().items()})
+            learn_time = time.time() - start
+            self.current_learning_iteration = it + 1
+            self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
+                            learn_time=learn_time, loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
+                            action_std=self.alg.get_policy().output_std, rnd_weight=None)
+            gate = self.gate_stats.summary(TERRAIN_TYPES if self.tile_types is not None else None)
+            if self.gate.vae is None:  # no VAE loaded: no reconstruction errors to report
+                gate = {k: v for k, v in gate.items() if not k.startswith("recon_error")}
+            scalars.update({f"Gate/{k}": v for k, v in gate.items()})
+            if self.gate.tau is not None:
+                scalars["Gate/tau"] = self.gate.tau
+            scalars.update({"LearningRate/blind": self.alg.learning_rate,
+                            "LearningRate/percep": self.percep_alg.learning_rate,
+                            "ROA/reg_coef": self.alg.roa_reg_coef,
+                            "ROA/history_iteration": float(self.alg.history_iteration)})
+            self._log_scalars(it, scalars)
+            if self.current_learning_iteration % self.cfg["save_interval"] == 0:
+                self.save_checkpoint()
+        if self._saved_at != self.current_learning_iteration:
+            self.save_checkpoint()
+
+    def _agent_scalars(self) -> dict[str, float]:
+        """Each agent's rollout: its stored (time-out bootstrapped) reward, return, value, action size and std."""
+        out = {}
+        for name, alg in (("blind", self.alg), ("percep", self.percep_alg)):
+            st = alg.storage
+            out.update({f"Agent/{name}/mean_step_reward": st.rewards.mean().item(),
+                        f"Agent/{name}/mean_return": st.returns.mean().item(),
+                        f"Agent/{name}/mean_value": st.values.mean().item(),
+                        f"Agent/{name}/action_rms": st.actions.pow(2).mean().sqrt().item(),
+                        f"Agent/{name}/mean_action_std": alg.get_policy().output_std.mean().item()})
+        return out
+
+    # --- checkpoints ----------------------------------------------------------------------------------------------
+    def save_checkpoint(self) -> str | None:
+        """model_<completed iterations>.pt in the log dir (needs a writer); tau is fixed in stage 2."""
+        if self.logger.writer is None:
+            return None
+        path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
+        self.save(path)
+        self._saved_at = self.current_learning_iteration
+        return path
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        saved = {
+            "format": MULTI_AGENT_FORMAT, "iter": self.current_learning_iteration, "infos": infos,
+            "train_cfg": self.cfg, "obs_shapes": self.obs_shapes, "num_actions": self.env.num_actions,
+            "blind": self.alg.save(), "percep": self.percep_alg.save(),
+            "vae_config": dict(self.vae.config), "vae_state_dict": self.vae.state_dict(),
+            "vae_tau": self.vae_trainer.tau, "vae_tau_paper": self.vae_trainer.tau_paper,
+            "vae_tau_stats": dict(self.vae_trainer.tau_stats),
+            "tau": self.gate.tau, "gate_mode": self.gate.mode, "stage1": dict(self.stage1_info),
+        }
+        atomic_save(saved, path)
+        self.logger.save_model(path, self.current_learning_iteration)
+
+    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
+             map_location: str | None = None) -> dict | None:
+        """Resume: both agents (models, optimizers), the VAE, tau and the iteration count from a stage-2 checkpoint."""
+        loaded = load_checkpoint(path, map_location=map_location or self.device)
+        if loaded.get("format") != MULTI_AGENT_FORMAT:
+            raise ValueError(f"{path} is not a stage-2 checkpoint (format {loaded.get('format')!r}); a stage-1 "
+                             "checkpoint starts stage 2 through stage1_checkpoint / --stage1-checkpoint")
+        load_iteration = self.alg.load(loaded["blind"], load_cfg, strict)
+        self.percep_alg.load(loaded["percep"], load_cfg, strict)
+        if load_iteration:
+            self.current_learning_iteration = loaded["iter"]
+        self.vae.load_state_dict(loaded["vae_state_dict"])
+        self.vae.freeze()
+        self.vae_trainer.tau, self.vae_trainer.tau_stats = loaded["vae_tau"], dict(loaded["vae_tau_stats"])
+        self.gate.tau = loaded["tau"]
+        self.stage1_info = dict(loaded["stage1"])
+        if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
+            self.gate.vae = self.vae
+        self.initialized_from = str(path)
+        return loaded["infos"]
+
+    # --- deploy ---------------------------------------------------------------------------------------------------
+    def deploy_policy(self) -> MbcDeployPolicy:
+        """A snapshot of both actors as the stateless controller (mbc_rl/modules/mbc_policy.py)."""
+        return MbcDeployPolicy(self.alg.get_policy(), self.percep_alg.get_policy()).eval()
+
+    def get_inference_policy(self, device: str | None = None) -> MbcPolicy:
+        """`actions = policy(obs)` on env TensorDicts; call `policy.reset(dones)` after each env step."""
+        self.alg.eval_mode()
+        self.percep_alg.eval_mode()
+        return MbcPolicy(self.deploy_policy(), self.env.num_envs, device or self.device)
+
+    def export_policy_to_jit(self, path: str, filename: str = "policy.pt") -> None:
+        os.makedirs(path, exist_ok=True)
+        torch.jit.script(self.deploy_policy().to("cpu")).save(os.path.join(path, filename))
+
+    def export_policy_to_onnx(self, path: str, filename: str = "policy.onnx", verbose: bool = False) -> None:
+        model = self.deploy_policy().to("cpu")
+        os.makedirs(path, exist_ok=True)
+        torch.onnx.export(model, model.get_dummy_inputs(), os.path.join(path, filename), export_params=True,
+                          opset_version=18, verbose=verbose, input_names=model.input_names,
+                          output_names=model.output_names)
