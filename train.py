@@ -3,8 +3,11 @@
     python train.py --task go2_mbc --stage 1 --num-envs 4096 --device cuda:0
     python train.py --task go2_mbc --stage 1 --resume                 # latest run, latest checkpoint
     python train.py --task go2_mbc --stage 1 --resume --checkpoint 500  # or a path to a model_<k>.pt
+    python train.py --task go2_mbc --stage 2                          # from the latest stage-1 checkpoint
+    python train.py --task go2_mbc --stage 2 --stage1-checkpoint logs/go2_mbc/<run>/model_10000.pt
+    python train.py --task go2_mbc --stage 2 --resume
 
-Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (TensorBoard events, model_<k>.pt, configs); --resume
+Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (experiment go2_mbc for stage 1, go2_mbc_stage2 for stage 2) (TensorBoard events, model_<k>.pt, configs); --resume
 continues the chosen run in its own directory. --max-iterations counts the iterations of this call.
 """
 
@@ -39,9 +42,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="env config override, e.g. --set terrain.num_rows=2 (repeatable)")
     p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
                    help="training config override, e.g. --train-set runner.save_interval=50 (repeatable)")
+    p.add_argument("--stage1-checkpoint", default=None, metavar="PATH",
+                   help="stage 2: the stage-1 model_<k>.pt (or run directory) to start from; default: the latest")
     args = p.parse_args(argv)
     if args.checkpoint is not None and not args.resume:
         p.error("--checkpoint selects what --resume continues: add --resume")
+    if args.stage1_checkpoint is not None and (args.stage != 2 or args.resume):
+        p.error("--stage1-checkpoint starts a new stage-2 run (a resumed run continues from its own checkpoint)")
     return args
 
 
@@ -91,8 +98,56 @@ def run_stage1(args: argparse.Namespace, cfg) -> Path:
     return log_dir
 
 
-# Stage -> entry point. Stage 2 (the MultiAgentRunner) adds its entry here with the same signature.
-STAGES: dict[int, Callable[[argparse.Namespace, object], Path]] = {1: run_stage1}
+def run_stage2(args: argparse.Namespace, cfg) -> Path:
+    """Stage 2: the stage-1 blind agent and a new perceptive agent on the stage-2 terrains (MultiAgentRunner)."""
+    import envs
+    from mbc_rl.checkpoint import load_checkpoint, new_run_dir, resolve_checkpoint
+    from mbc_rl.runners.multi_agent_runner import (
+        MultiAgentRunner,
+        adopt_architecture,
+        needs_stage1,
+        resolve_stage1_checkpoint,
+    )
+
+    cfg.seed = cfg.seed if args.seed is None else args.seed
+    seed_everything(cfg.seed)
+    num_envs = args.num_envs or cfg.runner.num_envs
+    train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
+    checkpoint = stage1 = None
+    if args.resume:
+        checkpoint = resolve_checkpoint(args.log_dir, cfg.runner.experiment_name, args.checkpoint,
+                                        run_name=args.run_name or None)
+        adopt_architecture(train_dict, load_checkpoint(checkpoint, map_location="cpu"))
+        log_dir = checkpoint.parent
+    else:
+        if needs_stage1(train_dict):  # found before the env is built, so a missing one fails fast
+            try:
+                stage1 = resolve_stage1_checkpoint(args.log_dir, cfg.stage1_experiment_name, args.stage1_checkpoint)
+            except (FileNotFoundError, ValueError) as error:
+                raise SystemExit(f"[train] {error}") from None
+        log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
+    # "with the height-map noise on" (table "Heightmap Domain Randomizations"); --set may still turn it off
+    env_overrides = {"seed": cfg.seed, "heightmap_noise.enabled": True, **parse_set_args(args.env_set)}
+    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=2, **env_overrides)
+    runner = MultiAgentRunner(env, train_dict, log_dir=str(log_dir), device=args.device, stage1_checkpoint=stage1)
+    runner.add_git_repo_to_log(__file__)
+    if checkpoint is not None:
+        runner.load(str(checkpoint))
+        print(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}", flush=True)
+    tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
+    write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
+    write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
+               else env.cfg)
+    print(f"[train] stage 2, task {args.task}, {num_envs} envs on {args.device}, blind agent from "
+          f"{runner.stage1_info.get('checkpoint') or train_dict['blind_init']}, gate {runner.gate.mode} "
+          f"tau {runner.gate.tau}, logs in {log_dir}", flush=True)
+    runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
+    print(f"[train] done at iteration {runner.current_learning_iteration}", flush=True)
+    return log_dir
+
+
+# Stage -> entry point.
+STAGES: dict[int, Callable[[argparse.Namespace, object], Path]] = {1: run_stage1, 2: run_stage2}
 
 
 def main(argv: list[str] | None = None) -> Path:
