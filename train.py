@@ -7,8 +7,9 @@
     python train.py --task go2_mbc --stage 2 --stage1-checkpoint logs/go2_mbc/<run>/model_10000.pt
     python train.py --task go2_mbc --stage 2 --resume
 
-Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (experiment go2_mbc for stage 1, go2_mbc_stage2 for stage 2) (TensorBoard events, model_<k>.pt, configs); --resume
-continues the chosen run in its own directory. --max-iterations counts the iterations of this call.
+Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (TensorBoard events, model_<k>.pt, configs); the experiment
+is go2_mbc for stage 1 and go2_mbc_stage2 for stage 2. --resume continues the chosen run in its own directory.
+--max-iterations counts the iterations of this call.
 """
 
 from __future__ import annotations

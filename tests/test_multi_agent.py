@@ -157,6 +157,7 @@ def test_each_actor_sees_the_others_action_in_the_stage2_order(stage1_path):
             assert torch.equal(blind_actor.get_latent(blind_obs[5])[:, -12:], blind_obs[5]["a_percep"])
             assert torch.equal(percep_actor.get_latent(percep_obs[5])[:, -12:], percep_obs[5]["a_blind_now"])
         torch.testing.assert_close(percep_obs["a_blind_now"], blind_mean)
+        assert "proprio_history" not in percep_obs.keys()  # the perceptive storage keeps only what it reads
         assert percep_mean.abs().min() > 0 and dones.any()
         for t in range(1, 21):
             kept = ~dones[t - 1]
@@ -378,7 +379,8 @@ def test_resume_restores_both_agents_and_continues(stage2_run):
                  (first.percep_alg.actor, second.percep_alg.actor), (first.percep_alg.critic, second.percep_alg.critic),
                  (first.vae, second.vae)]:
         assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
-    for a, b in [(first.alg.optimizer, second.alg.optimizer), (first.percep_alg.optimizer, second.percep_alg.optimizer)]:
+    for a, b in [(first.alg.optimizer, second.alg.optimizer),
+                 (first.percep_alg.optimizer, second.percep_alg.optimizer)]:
         sa, sb = a.state_dict(), b.state_dict()
         assert sa["param_groups"][0]["lr"] == sb["param_groups"][0]["lr"]
         assert all(torch.equal(s["exp_avg"], sb["state"][k]["exp_avg"]) for k, s in sa["state"].items())

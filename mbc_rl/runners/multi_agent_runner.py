@@ -134,6 +134,9 @@ class MultiAgentRunner(RoaRunner):
         self.tile_types = tile_type_table(self.env)  # for the per-terrain gate logs
 
         obs = self.env.get_observations().to(self.device)
+        groups = self.cfg["percep"]["obs_groups"]
+        # The perceptive storage keeps only what its actor and critic read (no proprio history: half the memory)
+        self.percep_keys = [k for k in dict.fromkeys(groups["actor"] + groups["critic"]) if k in obs.keys()]
         zeros = torch.zeros(self.env.num_envs, device=self.device)
         percep_obs = self.perceptive_obs(obs, torch.zeros_like(obs[PERCEP_ACTION_KEY]), zeros)
         percep_cfg = {**self.cfg["percep"], "num_steps_per_env": self.cfg["num_steps_per_env"],
@@ -143,7 +146,7 @@ class MultiAgentRunner(RoaRunner):
         if not isinstance(self.percep_alg, PerceptivePPO):
             raise TypeError(f"percep.algorithm must be a PerceptivePPO, got {type(self.percep_alg).__name__}")
         self.cfg["percep"]["obs_groups"] = percep_cfg["obs_groups"]
-        self.obs_shapes = {key: tuple(value.shape[1:]) for key, value in percep_obs.items()}  # both agents' keys
+        self.obs_shapes.update({key: tuple(value.shape[1:]) for key, value in percep_obs.items()})  # both agents
         self.initialized_from: str | None = None
         self.stage1_info: dict = {}
         if stage1 is not None:
@@ -187,8 +190,8 @@ class MultiAgentRunner(RoaRunner):
 
     # --- one step of both agents ----------------------------------------------------------------------------------
     def perceptive_obs(self, obs: TensorDict, a_blind_now: torch.Tensor, gate: torch.Tensor) -> TensorDict:
-        """The perceptive agent's view: the env's groups plus this step's blind mean action and the gate I_t."""
-        out = obs.copy()  # shallow: the blind agent's stored TensorDict keeps its own keys
+        """The perceptive agent's view: its env groups plus this step's blind mean action and the gate I_t."""
+        out = obs.select(*self.percep_keys)  # a new TensorDict sharing the tensors: the blind agent's is untouched
         out[BLIND_ACTION_NOW_KEY] = a_blind_now
         out[GATE_KEY] = gate
         return out
