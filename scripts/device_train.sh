@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# One device call of training (shared/gpu/README.md explains the package stash): stage 1 for S1
+# seconds, then stage 2 for S2 seconds from the newest stage-1 checkpoint, at NUM_ENVS envs.
+# Resumes from runs carried in under runs/ (RESUME=1). Writes the newest checkpoint of each stage,
+# its TensorBoard events and the console logs under $OUT (flat: the device returns 2 folders deep).
+#   S1=280 S2=150 bash scripts/device_train.sh
+set -u
+S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}
+OUT=${OUT:-out}; mkdir -p "$OUT" "$LOG"
+resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
+if [ "$S1" -gt 0 ]; then
+  timeout "$S1" python train.py --task go2_mbc --stage 1 --num-envs "$N" --device cuda --max-iterations 100000 \
+    --log-dir "$LOG" --train-set runner.save_interval="$SAVE" "${resume[@]}" > "$OUT/train_stage1.log" 2>&1
+fi
+if [ "$S2" -gt 0 ]; then
+  timeout "$S2" python train.py --task go2_mbc --stage 2 --num-envs "$N" --device cuda --max-iterations 100000 \
+    --log-dir "$LOG" --train-set runner.save_interval="$SAVE" > "$OUT/train_stage2.log" 2>&1
+fi
+for exp in go2_mbc go2_mbc_stage2; do
+  run=$(ls -d "$LOG/$exp"/*/ 2>/dev/null | sort | tail -1)
+  [ -n "$run" ] || continue
+  ckpt=$(ls -t "$run"/model_*.pt 2>/dev/null | head -1)
+  [ -n "$ckpt" ] && cp "$ckpt" "$OUT/$exp.pt"
+  tar czf "$OUT/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
+done
+tail -n 3 "$OUT"/train_stage*.log 2>/dev/null
+ls -la "$OUT"
