@@ -1,0 +1,244 @@
+"""The full MBC controller for play, evaluation and export: both agents on their deploy paths, the summed action,
+the env's action -> joint-target formula, and the frozen stage-1 VAE as a read-out of the perception gate.
+
+Per control step (50 Hz), for N robots at once:
+
+    a_blind  = blind(o_t, proprio_history, a_percep_{t-1})    history encoder + velocity estimator, no privileged input
+    a_percep = percep(o_t, h_t, a_blind)                      h_t = zeros when perception is down
+    a_t      = a_blind + a_percep                             what the robot applies
+    q_target = default_joint_pos + action_scale * clip(a_t, -clip_actions, clip_actions)
+    E_t      = VAE reconstruction error of h_t, familiar = E_t <= tau   (logged only: the gate acts in training)
+
+`MbcController` holds a_percep_{t-1} per robot (`begin(n)`, `reset_envs(dones)`); the stateless network part is
+`DeployController` (mbc_rl/export.py writes it as TorchScript and ONNX). Sources: a stage-2 checkpoint (both agents),
+a stage-1 checkpoint (the blind agent with a perceptive agent that outputs exactly zero) or a fresh random init.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+from tensordict import TensorDict
+
+from configs.env import ControlCfg
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_blind_agent, load_checkpoint
+from mbc_rl.modules.heightmap_vae import HeightmapVAE
+from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT, MbcDeployPolicy, load_mbc_policy
+from mbc_rl.modules.perceptive_actor import BLIND_ACTION_NOW_KEY
+from rsl_rl.utils import resolve_class
+
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "resources" / "policies" / "go2_mbc" / "model.pt"
+DEPLOY_INPUTS = ("proprio", "proprio_history", "heightmap", "last_a_percep")
+DEPLOY_OUTPUTS = ("joint_targets", "actions", "a_percep")
+
+
+class DeployController(nn.Module):
+    """Stateless: (proprio, proprio_history, heightmap, last_a_percep) -> (joint_targets, actions, a_percep).
+
+    Feed `a_percep` back as `last_a_percep` at the next step (zeros at an episode start)."""
+
+    def __init__(self, policy: MbcDeployPolicy, control: ControlCfg) -> None:
+        super().__init__()
+        self.policy = policy
+        self.register_buffer("default_joint_pos", torch.tensor(control.default_joint_pos, dtype=torch.float32))
+        self.action_scale = float(control.action_scale)
+        self.clip_actions = float(control.clip_actions)
+
+    def forward(self, proprio: torch.Tensor, proprio_history: torch.Tensor, heightmap: torch.Tensor,
+                last_a_percep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        actions, a_percep = self.policy(proprio, proprio_history, heightmap, last_a_percep)
+        # the env's own formula (LeggedEnv.step): clip, scale, offset from the default pose
+        targets = self.default_joint_pos + self.action_scale * torch.clamp(actions, -self.clip_actions,
+                                                                           self.clip_actions)
+        return targets, actions, a_percep
+
+    def dummy_inputs(self, batch: int = 1) -> tuple[torch.Tensor, ...]:
+        proprio, history, heightmap, last = self.policy.get_dummy_inputs()
+        return tuple(x.expand(batch, -1).contiguous().to(self.default_joint_pos.device)
+                     for x in (proprio, history, heightmap, last))
+
+
+@dataclass
+class ControllerStep:
+    """One control step for N robots (all [N, 12] except recon_error and familiar [N])."""
+
+    actions: torch.Tensor
+    a_blind: torch.Tensor
+    a_percep: torch.Tensor
+    joint_targets: torch.Tensor
+    recon_error: torch.Tensor
+    familiar: torch.Tensor
+
+
+class MbcController(nn.Module):
+    """`begin(n)`, then `act(obs)` each step and `reset_envs(dones)` after each env step."""
+
+    def __init__(self, deploy: DeployController, vae: HeightmapVAE, tau: float, obs_shapes: dict[str, tuple],
+                 source: str) -> None:
+        super().__init__()
+        self.deploy = deploy.eval()
+        self.vae = vae.freeze()
+        self.tau = float(tau)
+        self.obs_shapes = {k: tuple(v) for k, v in obs_shapes.items()}
+        self.source = source
+        self.last_a_percep: torch.Tensor | None = None
+
+    @property
+    def device(self) -> torch.device:
+        return self.deploy.default_joint_pos.device
+
+    def begin(self, num_envs: int) -> None:
+        """Start N fresh episodes: a_percep_{t-1} = 0."""
+        self.last_a_percep = torch.zeros(num_envs, self.deploy.policy.blind.percep_action_dim, device=self.device)
+
+    def check_obs(self, obs: TensorDict) -> None:
+        """A clear error when the env's observation groups differ from the ones the agents were built for."""
+        for key in ("proprio", "proprio_history", "heightmap"):
+            want, got = self.obs_shapes[key], tuple(obs[key].shape[1:])
+            if want != got:
+                raise ValueError(f"observation '{key}' is {got} but the controller ({self.source}) expects {want}: "
+                                 "evaluate with the env settings it was trained with")
+
+    @torch.no_grad()
+    def act(self, obs: TensorDict) -> ControllerStep:
+        if self.last_a_percep is None or self.last_a_percep.shape[0] != obs.batch_size[0]:
+            self.begin(obs.batch_size[0])
+        heightmap = obs["heightmap"]
+        targets, actions, a_percep = self.deploy(obs["proprio"], obs["proprio_history"], heightmap,
+                                                 self.last_a_percep)
+        self.last_a_percep = a_percep
+        errors = self.vae.reconstruction_error(heightmap)
+        return ControllerStep(actions=actions, a_blind=actions - a_percep, a_percep=a_percep, joint_targets=targets,
+                              recon_error=errors, familiar=errors <= self.tau)
+
+    def reset_envs(self, dones: torch.Tensor) -> None:
+        """Episodes that ended start again with a_percep_{t-1} = 0."""
+        if self.last_a_percep is not None:
+            self.last_a_percep = torch.where(dones.view(-1, 1).bool(), 0.0, self.last_a_percep)
+
+
+# --- construction ---------------------------------------------------------------------------------------------------
+def control_cfg_for(checkpoint: str | os.PathLike | None, task: str = "go2_mbc") -> ControlCfg:
+    """The control settings the policy was trained with: the run's env_cfg.json (train.py writes it) if there is
+    one beside the checkpoint, else the task's defaults."""
+    import envs
+
+    control = envs.make_env_cfg(task).control
+    saved = Path(checkpoint).parent / "env_cfg.json" if checkpoint is not None else None
+    if saved is not None and saved.is_file():
+        values = json.loads(saved.read_text()).get("control", {})
+        control = ControlCfg(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items()})
+    return control
+
+
+def obs_shapes_for(task: str = "go2_mbc") -> dict[str, tuple[int, ...]]:
+    """Observation group shapes of a task's default env, without building it (the heightmap grid by the sensor's
+    own axis rule: round(span / spacing) + 1 points per axis)."""
+    import envs
+
+    cfg = envs.make_env_cfg(task)
+    h = cfg.heightmap
+    points = [int(round((hi - lo) / h.spacing)) + 1 for lo, hi in (h.x_range, h.y_range)]
+    return {"proprio": (envs.PROPRIO_DIM,), "proprio_history": (envs.PROPRIO_DIM * cfg.obs.history_length,),
+            "privileged": (envs.PRIV_ENV.stop,), "heightmap": (points[0] * points[1],)}
+
+
+def _agent_obs(obs_shapes: dict[str, tuple], num_actions: int, device: torch.device) -> TensorDict:
+    """A one-row TensorDict with every key either actor reads (the agents' action groups included)."""
+    shapes = {**obs_shapes, "a_percep": (num_actions,), "a_blind": (num_actions,), BLIND_ACTION_NOW_KEY: (num_actions,)}
+    return TensorDict({k: torch.zeros(1, *s, device=device) for k, s in shapes.items()}, batch_size=[1], device=device)
+
+
+def _build_actor(agent_cfg: dict, obs: TensorDict, num_actions: int, device: torch.device, **extra) -> nn.Module:
+    actor_class, actor_cfg = resolve_class(agent_cfg["actor"])
+    return actor_class(obs, agent_cfg["obs_groups"], "actor", num_actions, **{**actor_cfg, **extra}).to(device).eval()
+
+
+def random_controller(obs_shapes: dict[str, tuple] | None = None, device: str | torch.device = "cpu",
+                      seed: int = 0, task: str = "go2_mbc") -> MbcController:
+    """Both agents freshly initialised with the stage-2 architecture (for tests and demos before training). The
+    perceptive agent's usual zero-initialised head is replaced by a random one so both paths act; tau = the paper's
+    threshold (0.08) on an untrained VAE."""
+    from configs.train import train_cfg
+
+    device = torch.device(device)
+    obs_shapes = obs_shapes or obs_shapes_for(task)
+    cfg = train_cfg(stage=2)
+    rsl = cfg.to_rsl_rl_dict()
+    torch.manual_seed(seed)
+    obs = _agent_obs(obs_shapes, 12, device)
+    blind = _build_actor(rsl, obs, 12, device)
+    percep = _build_actor(rsl["percep"], obs, 12, device, zero_init_output=False)
+    vae = HeightmapVAE(obs_shapes["heightmap"][0], cfg.blind.vae.latent_dim, cfg.blind.vae.hidden_dims,
+                       cfg.blind.vae.activation).to(device)
+    deploy = DeployController(MbcDeployPolicy(blind, percep), control_cfg_for(None, task)).to(device)
+    return MbcController(deploy, vae, cfg.blind.vae.tau_paper, obs_shapes, source=f"random init (seed {seed})")
+
+
+def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu", task: str = "go2_mbc") -> MbcController:
+    """From a stage-2 checkpoint (both agents) or a stage-1 checkpoint (blind agent, a_percep = 0 exactly)."""
+    device = torch.device(device)
+    state = load_checkpoint(path, map_location=device)
+    fmt = state.get("format")
+    control = control_cfg_for(path, task)
+    if fmt == MULTI_AGENT_FORMAT:
+        policy = load_mbc_policy(path, device)
+        tau = state["tau"] if state.get("tau") is not None else state["vae_tau"]
+        source = f"stage-2 checkpoint {path} (iteration {state['iter']})"
+    elif fmt == CHECKPOINT_FORMAT:
+        from configs.train import train_cfg
+
+        blind = load_blind_agent(path, device)
+        obs = _agent_obs(state["obs_shapes"], state["num_actions"], device)
+        # the stage-2 perceptive actor with its zero-initialised head: a_percep = 0 exactly, the blind agent alone
+        percep = _build_actor(train_cfg(stage=2).to_rsl_rl_dict()["percep"], obs, state["num_actions"], device,
+                              zero_init_output=True)
+        policy, tau = MbcDeployPolicy(blind.actor.eval(), percep).to(device).eval(), blind.tau
+        source = f"stage-1 checkpoint {path} (iteration {state['iter']}; blind agent only)"
+    else:
+        raise ValueError(f"{path}: not an mbc checkpoint (format {fmt!r}; expected {MULTI_AGENT_FORMAT} from "
+                         f"train.py --stage 2 or {CHECKPOINT_FORMAT} from --stage 1)")
+    if tau is None:
+        raise ValueError(f"{path} has no VAE threshold tau")
+    vae = HeightmapVAE.from_state(state, device)
+    deploy = DeployController(policy, control).to(device)
+    return MbcController(deploy, vae, tau, state["obs_shapes"], source=source)
+
+
+def no_policy_message(log_dir: str = "logs") -> str:
+    return (f"no policy: none given (--checkpoint PATH or --run NAME) and none shipped at {SHIPPED_POLICY}.\n"
+            "Train one (stage 1, then stage 2 from it):\n"
+            "  python train.py --task go2_mbc --stage 1 --num-envs 4096 --device cuda\n"
+            "  python train.py --task go2_mbc --stage 2 --num-envs 4096 --device cuda\n"
+            f"then pass --run NAME (a run under {log_dir}/) or --checkpoint "
+            f"{log_dir}/go2_mbc_stage2/<run>/model_<k>.pt (a stage-1 model_<k>.pt\n"
+            "runs the blind agent alone), or ship one with\n"
+            f"  python -m mbc_rl.export --checkpoint PATH --out {SHIPPED_POLICY.parent}\n"
+            "Without training: --random-init runs a freshly initialised controller.")
+
+
+def find_checkpoint(checkpoint: str | None, run: str | None, log_dir: str = "logs") -> Path:
+    """--checkpoint PATH, else --run NAME (newest model of that run, stage 2 first, then stage 1), else the
+    shipped policy; FileNotFoundError with the train commands when there is none."""
+    from mbc_rl.checkpoint import resolve_checkpoint
+
+    if checkpoint is not None:
+        if not Path(checkpoint).is_file():
+            raise FileNotFoundError(f"--checkpoint {checkpoint}: no such file")
+        return Path(checkpoint)
+    if run is not None:
+        for experiment in ("go2_mbc_stage2", "go2_mbc"):
+            try:
+                return resolve_checkpoint(log_dir, experiment, run_name=run)
+            except FileNotFoundError:
+                continue
+        raise FileNotFoundError(f"--run {run}: no run of that name with a checkpoint under {log_dir}/go2_mbc_stage2 "
+                                f"or {log_dir}/go2_mbc")
+    if SHIPPED_POLICY.is_file():
+        return SHIPPED_POLICY
+    raise FileNotFoundError(no_policy_message(log_dir))

@@ -1,0 +1,235 @@
+"""The paper's two simulation protocols, with its numbers beside ours (Markdown table + JSON).
+
+    python -m mbc_rl.eval --protocol tough [--checkpoint PATH | --run NAME | --random-init] [--device cuda]
+    python -m mbc_rl.eval --protocol perception-failure [--num-envs 1048] [--steps 1000] [--out out/eval]
+
+tough ("Success Rates in Tough Terrains"): gap 0.35 .. 0.65 m, pit 0.30 .. 0.55 m, pillars (0.4, 1.6) .. (0.7, 1.3);
+`--trials` (4) trials of `--envs-per-trial` (100) robots, all run at once (robot i is in trial i % trials); the
+result is the mean of the trial success rates. Perception on. Success: gap / pit: the base gets `CLEARANCE` past the
+far edge of the last gap (pit) between the spawn platform and the tile rim before any fall (roll or pitch > 1.3) or
+simulator reset, within `--steps` (500, 10 s); pillars: the base reaches the tile edge (the end of the pillar belt)
+with no body (base or head) contact, fall or reset on the way.
+
+perception-failure (the comparison table): height map zero from the first step, x command 1 m/s, `--num-envs`
+(1048) robots, `--steps` (1000); stairs width 0.31 m, height 0.13 m, up and down; discrete, max height 0.15 m.
+Failure: roll or pitch > 1.3, stuck (< 0.1 m of x progress over 2 s), or a simulator reset (mbc_rl/metrics.py).
+Success: no failure in the run. MXD: mean x displacement up to each robot's first failure (20 m is the best).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from configs import terrain as layouts
+from configs.overrides import parse_set_args
+from mbc_rl import metrics
+from mbc_rl.controller import MbcController, find_checkpoint, load_controller, random_controller
+from mbc_rl.rollout import COMMAND_X, make_protocol_env, rollout
+
+CLEARANCE = 0.4  # m past an obstacle's far edge: Go2's hips sit 0.19 m from the base centre, so all feet are across
+
+# Table "Success Rates in Tough Terrains" (percent)
+PAPER_TOUGH = {
+    "gap": [(0.35, 99.3), (0.45, 98.3), (0.55, 91.3), (0.65, 44.3)],
+    "pit": [(0.30, 97.6), (0.40, 97.6), (0.50, 85.0), (0.55, 49.3)],
+    "pillars": [((0.4, 1.6), 86.7), ((0.5, 1.5), 80.4), ((0.6, 1.4), 65.0), ((0.7, 1.3), 60.7)],
+}
+# The comparison table: up, down, discrete success (percent), stair MXD, discrete MXD (m)
+PAPER_COMPARISON = {
+    "Ours": (97, 100, 90, 19.97, 17.04),
+    "Ours w/o Regularizer": (87, 100, 90, 16.42, 14.99),
+    "RMA": (0, 100, 81, 8.2, 12.38),
+    "MLith": (0, 100, 84, 9.4, 14.61),
+    "Dual-History": (0, 100, 82, 10.9, 13.77),
+    "Baseline": (0, 100, 76, 7.8, 11.53),
+}
+COMPARISON_COLUMNS = ("Up Stair Success", "Down Stair Success", "Discrete Success", "Stair MXD", "Discrete MXD")
+FAILURE_LAYOUTS = {
+    "up": lambda: layouts.stairs(width=0.31, height=0.13, direction="up"),
+    "down": lambda: layouts.stairs(width=0.31, height=0.13, direction="down"),
+    "discrete": lambda: layouts.discrete(max_height=0.15),
+}
+
+
+@dataclass
+class EvalSetup:
+    task: str
+    device: str
+    controller: MbcController
+    overrides: dict
+
+
+# --- tough terrains -------------------------------------------------------------------------------------------------
+def tough_layout(kind: str, level) -> object:
+    if kind == "gap":
+        return layouts.gap(level)
+    if kind == "pit":
+        return layouts.pit(level)
+    return layouts.pillars(*level)
+
+
+def tough_target(kind: str, terrain) -> float:
+    """x from the tile centre the base must reach (the tile's parameters as generated)."""
+    tile = terrain.tile(0, 0)
+    if kind == "gap":
+        return tile.params["rings"][-1] + tile.params["width"] + CLEARANCE
+    if kind == "pit":
+        return tile.params["outer"] + CLEARANCE
+    return terrain.cfg.tile_size / 2  # the tile edge: past the last pillar of the spawn tile's belt
+
+
+def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, steps: int = 500) -> dict:
+    rows = {}
+    for kind, levels in PAPER_TOUGH.items():
+        for level, paper in levels:
+            start = time.time()
+            env = make_protocol_env(setup.task, trials * envs_per_trial, setup.device, tough_layout(kind, level),
+                                    steps, overrides=setup.overrides)
+            traj = rollout(env, setup.controller, steps)
+            target = tough_target(kind, env.terrain)
+            success = metrics.tough_success(traj.x - traj.origin[:, 0], target, traj.roll, traj.pitch, traj.reset,
+                                            collision=traj.collision if kind == "pillars" else None)
+            rates = metrics.trial_rates(success, trials)
+            rows[f"{kind} {level}"] = {
+                "terrain": kind, "level": level, "target_x_m": target,
+                "success_rate": rates.mean().item(), "trial_rates": rates.tolist(),
+                "trial_std": rates.std().item() if trials > 1 else 0.0, "paper_success_rate": paper / 100.0,
+                "faults": int(traj.reset.any(dim=0).sum().item()), "seconds": time.time() - start,
+            }
+            print(f"[eval] tough {kind} {level}: {100 * rows[f'{kind} {level}']['success_rate']:.1f} % "
+                  f"(paper {paper} %)", flush=True)
+            del env
+    return {"protocol": "tough", "trials": trials, "envs_per_trial": envs_per_trial, "steps": steps,
+            "clearance_m": CLEARANCE, "rows": rows}
+
+
+def tough_markdown(result: dict) -> str:
+    cells = {}
+    for row in result["rows"].values():
+        ours = f"{100 * row['success_rate']:.1f} % (sd {100 * row['trial_std']:.1f})"
+        cells.setdefault(row["terrain"], []).append((row["level"], ours, f"{100 * row['paper_success_rate']:.1f} %"))
+    label = {"gap": lambda v: f"{v:.2f} m", "pit": lambda v: f"{v:.2f} m",
+             "pillars": lambda v: f"size {v[0]}, distance {v[1]}"}
+    lines = ["| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |", "|---" * 9 + "|"]
+    for i in range(4):
+        parts = []
+        for kind in ("gap", "pit", "pillars"):
+            level, ours, paper = cells[kind][i]
+            parts += [label[kind](tuple(level) if kind == "pillars" else level), ours, paper]
+        lines.append("| " + " | ".join(parts) + " |")
+    return "\n".join(lines)
+
+
+# --- perception failure ---------------------------------------------------------------------------------------------
+def first_flight_end(terrain) -> float:
+    """x from the tile centre where the spawn tile's first flight of stairs ends (platform edge + steps x tread)."""
+    params = terrain.tile(0, 0).params
+    return terrain.cfg.platform_size / 2 + params["num_steps"] * params["step_width"]
+
+
+def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 1000) -> dict:
+    out = {}
+    for name, layout in FAILURE_LAYOUTS.items():
+        start = time.time()
+        env = make_protocol_env(setup.task, num_envs, setup.device, layout(), steps, drop_step=0,
+                                overrides=setup.overrides)
+        traj = rollout(env, setup.controller, steps, drop_step=0)
+        m = metrics.perception_failure_metrics(traj.x, traj.roll, traj.pitch, traj.reset, traj.dt)
+        causes = torch.bincount(m["cause"], minlength=len(metrics.FAILURE_CAUSES)).tolist()
+        row = {"success_rate": m["success"].float().mean().item(), "mxd_m": m["x_displacement"].mean().item(),
+               "failures": dict(zip(metrics.FAILURE_CAUSES[1:], causes[1:])),
+               "map_max_abs": traj.heightmap_absmax.max().item(), "seconds": time.time() - start}
+        if name in ("up", "down"):
+            end = first_flight_end(env.terrain) + CLEARANCE
+            progress = traj.x - traj.origin[:, 0]
+            row["first_flight_success_rate"] = metrics.reached_before_failure(
+                progress, end, m["fail_step"]).float().mean().item()
+        out[name] = row
+        print(f"[eval] perception failure, {name}: success {100 * row['success_rate']:.1f} %, "
+              f"MXD {row['mxd_m']:.2f} m", flush=True)
+        del env
+    ours = (out["up"]["success_rate"] * 100, out["down"]["success_rate"] * 100, out["discrete"]["success_rate"] * 100,
+            (out["up"]["mxd_m"] + out["down"]["mxd_m"]) / 2, out["discrete"]["mxd_m"])
+    return {"protocol": "perception-failure", "num_envs": num_envs, "steps": steps, "command_x": COMMAND_X,
+            "best_mxd_m": COMMAND_X * steps * traj.dt, "layouts": out, "ours": dict(zip(COMPARISON_COLUMNS, ours)),
+            "paper": {k: dict(zip(COMPARISON_COLUMNS, v)) for k, v in PAPER_COMPARISON.items()}}
+
+
+def perception_failure_markdown(result: dict, source: str) -> str:
+    fmt = lambda v: (f"{v[0]:.0f} %", f"{v[1]:.0f} %", f"{v[2]:.0f} %", f"{v[3]:.2f}", f"{v[4]:.2f}")  # noqa: E731
+    lines = ["| Method | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 6 + "|",
+             f"| **ours** ({source}) | " + " | ".join(fmt(list(result["ours"].values()))) + " |"]
+    lines += [f"| paper: {name} | " + " | ".join(fmt(v)) + " |" for name, v in PAPER_COMPARISON.items()]
+    lines += ["", "| layout | success | MXD (m) | first flight | tilt | stuck | fault |", "|---" * 7 + "|"]
+    for name, row in result["layouts"].items():
+        flight = f"{100 * row['first_flight_success_rate']:.1f} %" if "first_flight_success_rate" in row else "-"
+        f = row["failures"]
+        lines.append(f"| {name} | {100 * row['success_rate']:.1f} % | {row['mxd_m']:.2f} | {flight} | {f['tilt']} | "
+                     f"{f['stuck']} | {f['fault']} |")
+    return "\n".join(lines)
+
+
+# --- command line ---------------------------------------------------------------------------------------------------
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--protocol", required=True, choices=("tough", "perception-failure"))
+    p.add_argument("--task", default="go2_mbc")
+    source = p.add_mutually_exclusive_group()
+    source.add_argument("--checkpoint", default=None, help="a stage-2 (or stage-1) model_<k>.pt")
+    source.add_argument("--run", default=None, help="newest checkpoint of this run name under --log-dir")
+    source.add_argument("--random-init", action="store_true", help="an untrained controller (for smoke tests)")
+    p.add_argument("--log-dir", default="logs")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--num-envs", type=int, default=1048, help="perception-failure robots per layout")
+    p.add_argument("--trials", type=int, default=4, help="tough: trials per setting")
+    p.add_argument("--envs-per-trial", type=int, default=100, help="tough: robots per trial")
+    p.add_argument("--steps", type=int, default=None, help="policy steps (default 500 tough, 1000 perception-failure)")
+    p.add_argument("--out", default="out/eval")
+    p.add_argument("--seed", type=int, default=0, help="env seed (terrain, randomization, noise)")
+    p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
+                   help="env config override, e.g. --set heightmap_noise.enabled=False (repeatable)")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    torch.manual_seed(args.seed)
+    if args.random_init:
+        controller = random_controller(device=args.device, task=args.task)
+    else:
+        try:
+            controller = load_controller(find_checkpoint(args.checkpoint, args.run, args.log_dir), args.device,
+                                         args.task)
+        except FileNotFoundError as error:
+            raise SystemExit(f"[eval] {error}") from None
+    setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **parse_set_args(args.env_set)})
+    print(f"[eval] {args.protocol} with {controller.source} on {args.device}", flush=True)
+    start = time.time()
+    if args.protocol == "tough":
+        result = run_tough(setup, args.trials, args.envs_per_trial, args.steps or 500)
+        table = tough_markdown(result)
+    else:
+        result = run_perception_failure(setup, args.num_envs, args.steps or 1000)
+        table = perception_failure_markdown(result, "this run")
+    result.update(controller=controller.source, device=args.device, seed=args.seed, overrides=setup.overrides,
+                  seconds=time.time() - start)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / f"eval_{args.protocol.replace('-', '_')}"
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
+    header = (f"# {args.protocol} evaluation\n\nController: {controller.source}. Device: {args.device}. "
+              f"Seed {args.seed}. {result['seconds']:.0f} s.\n\n")
+    stem.with_suffix(".md").write_text(header + table + "\n\n" + __doc__.split("\n\n", 2)[2])
+    print(table, flush=True)
+    print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,178 @@
+"""Evaluation metrics on scripted trajectories (a fall at step k, a stuck robot, a 20 m walk, resets that must not
+hide falls, tough-terrain targets and trials), a tipped robot in the real env is recorded and not reset, and both
+protocols run end to end on a tiny setup and write their tables with the paper's numbers."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import math
+
+import pytest
+import torch
+
+from configs import terrain as layouts
+from mbc_rl import metrics
+from mbc_rl.eval import CLEARANCE, PAPER_COMPARISON, main as eval_main, tough_target
+from mbc_rl.rollout import make_protocol_env, rollout
+
+DT = 0.02
+T = 1000  # the comparison protocol's 1000 steps
+
+
+@pytest.fixture
+def one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)  # Warp's CPU kernels and torch's thread pool contend on 2 cores
+    yield
+    torch.set_num_threads(previous)
+
+
+def walk(speed: float = 1.0, steps: int = T, n: int = 1) -> torch.Tensor:
+    return (torch.arange(steps + 1, dtype=torch.float32) * DT * speed).view(-1, 1).repeat(1, n)
+
+
+def flat_attitude(steps: int = T, n: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    zeros = torch.zeros(steps + 1, n)
+    return zeros, zeros.clone(), torch.zeros(steps + 1, n, dtype=torch.bool)
+
+
+def test_a_robot_that_walks_20_m_succeeds_with_mxd_20():
+    x = walk()
+    roll, pitch, reset = flat_attitude()
+    m = metrics.perception_failure_metrics(x, roll, pitch, reset, DT)
+    assert m["success"].item() and m["fail_step"].item() == T + 1 and m["cause"].item() == 0
+    assert m["x_displacement"].item() == pytest.approx(20.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("k", [1, 137, 999, 1000])
+def test_a_robot_that_falls_at_step_k_fails_there_and_keeps_the_x_it_had(k):
+    x = walk()
+    roll, pitch, reset = flat_attitude()
+    pitch[k:] = 1.31  # just beyond the 1.3 rad limit from step k on
+    m = metrics.perception_failure_metrics(x, roll, pitch, reset, DT)
+    assert not m["success"].item() and m["fail_step"].item() == k and m["cause"].item() == 1
+    assert m["x_displacement"].item() == pytest.approx((k - 1) * DT, abs=1e-5)  # last healthy sample: k - 1
+
+
+def test_exactly_the_limit_is_not_a_fall_and_negative_roll_is():
+    roll, pitch, reset = flat_attitude(n=2)
+    pitch[:, 0] = 1.3
+    roll[500:, 1] = -1.4
+    fail = metrics.failure_step(roll, pitch, reset)
+    assert fail.tolist() == [T + 1, 500]
+
+
+def test_a_stuck_robot_fails_when_a_2_s_window_holds_less_than_10_cm():
+    x = walk()
+    x[301:] = x[300] + 0.005  # walks 6 m in 6 s, shuffles 5 mm, then stands still
+    roll, pitch, reset = flat_attitude()
+    m = metrics.perception_failure_metrics(x, roll, pitch, reset, DT)
+    # stuck at the first t with x[t] - x[t - 100] < 0.1 m: 6.005 - 0.02 (t - 100) < 0.1, i.e. t = 396
+    assert m["fail_step"].item() == 396 and m["cause"].item() == 2 and not m["success"].item()
+    assert m["x_displacement"].item() == pytest.approx(6.005, abs=1e-4)
+    slow = walk(speed=0.06)  # 0.12 m per 2 s: slow, but not stuck
+    assert metrics.perception_failure_metrics(slow, roll, pitch, reset, DT)["success"].item()
+    crawl = walk(speed=0.04)  # 0.08 m per 2 s: stuck once the first window is complete
+    assert metrics.perception_failure_metrics(crawl, roll, pitch, reset, DT)["fail_step"].item() == 100
+
+
+def test_a_reset_ends_the_run_and_cannot_hide_a_fall():
+    x = walk(n=3)
+    roll, pitch, reset = flat_attitude(n=3)
+    # robot 0 falls at 400 and the env resets it at 405: back on its feet at the spawn, walking again
+    pitch[400:405, 0] = 2.0
+    reset[405, 0] = True
+    x[405:, 0] = walk(steps=T - 405)[:, 0]
+    # robot 1 is reset by a simulator fault at 700 without ever tilting
+    reset[700, 1] = True
+    x[700:, 1] = 0.0
+    m = metrics.perception_failure_metrics(x, roll, pitch, reset, DT)
+    assert m["success"].tolist() == [False, False, True]
+    assert m["fail_step"].tolist() == [400, 700, T + 1]
+    assert m["cause"].tolist() == [1, 3, 0]
+    assert m["x_displacement"].tolist() == pytest.approx([399 * DT, 699 * DT, 20.0], abs=1e-4)
+    mxd = m["x_displacement"].mean().item()
+    assert mxd == pytest.approx((399 + 699 + 1000) * DT / 3, abs=1e-4)
+
+
+def test_tough_success_needs_the_target_before_any_failure():
+    steps = 300
+    x = walk(steps=steps, n=4) - 0.5  # from 0.5 m behind the tile centre at 1 m/s: 5.5 m at the end
+    roll, pitch, reset = flat_attitude(steps, 4)
+    collision = torch.zeros(steps + 1, 4, dtype=torch.bool)
+    target = 3.0  # reached at step 175
+    pitch[170:, 1] = 1.5  # falls just before the target
+    pitch[180:, 2] = 1.5  # falls just after: it crossed
+    collision[100, 3] = True  # brushes a pillar on the way
+    assert metrics.tough_success(x, target, roll, pitch, reset).tolist() == [True, False, True, True]
+    assert metrics.tough_success(x, target, roll, pitch, reset, collision).tolist() == [True, False, True, False]
+    assert not metrics.tough_success(x, 6.0, roll, pitch, reset).any()  # never gets there in time
+
+
+def test_trials_interleave_the_robots_and_average():
+    success = torch.tensor([True, False, True, True, False, False, True, False])  # robot i in trial i % 4
+    rates = metrics.trial_rates(success, 4)
+    assert rates.tolist() == [0.5, 0.0, 1.0, 0.5]
+    assert rates.mean().item() == 0.5
+    with pytest.raises(ValueError):
+        metrics.trial_rates(success[:7], 4)
+
+
+def test_first_true_and_healthy_until():
+    mask = torch.tensor([[False, False], [True, False], [True, False]])
+    assert metrics.first_true(mask).tolist() == [1, 3]
+    values = torch.tensor([[0.0, 10.0], [1.0, 11.0], [2.0, 12.0]])
+    assert metrics.healthy_until(values, torch.tensor([1, 3])).tolist() == [0.0, 12.0]
+    assert metrics.healthy_until(values, torch.tensor([0, 2])).tolist() == [0.0, 11.0]  # failed at the spawn
+
+
+def test_a_tipped_robot_in_the_real_env_is_recorded_and_not_reset(one_thread):
+    from mbc_rl.controller import random_controller
+
+    env = make_protocol_env("go2_mbc", 2, "cpu", terrain=layouts.flat(), steps=10)
+    assert torch.allclose(env.yaw, torch.zeros(2), atol=1e-6)  # every robot faces +x
+    roll = 1.5
+    env.sim.qpos[1, 3:7] = torch.tensor([math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0])
+    env.sim.forward()
+    env._refresh_state()
+    traj = rollout(env, random_controller(), 10)
+    assert not traj.reset.any()  # the protocol env never ends an episode: the fall stays in the trajectory
+    assert traj.roll[0, 1].item() == pytest.approx(roll, abs=1e-4)
+    m = metrics.perception_failure_metrics(traj.x, traj.roll, traj.pitch, traj.reset, traj.dt)
+    assert m["fail_step"].tolist() == [11, 0] and m["cause"].tolist() == [0, 1]
+    assert traj.command_x.eq(1.0).all()
+
+
+def test_tough_targets_come_from_the_generated_tiles():
+    from envs.terrain import Terrain
+
+    gap = Terrain(layouts.gap(0.65))
+    assert tough_target("gap", gap) == pytest.approx(2.5 + 0.65 + CLEARANCE)  # rings at 1.0 and 2.5 m
+    pit = Terrain(layouts.pit(0.5))
+    assert tough_target("pit", pit) == pytest.approx(1.0 + 0.5 + 1.0 + CLEARANCE)  # trench 1.5 .. 2.5 m
+    assert tough_target("pillars", Terrain(layouts.pillars(0.7, 1.3))) == 4.0
+
+
+TINY = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=2", "--set", "terrain.border_size=2.0"]
+
+
+def test_both_protocols_end_to_end_on_a_tiny_setup(tmp_path, one_thread):
+    with contextlib.redirect_stdout(io.StringIO()):
+        pf = eval_main(["--protocol", "perception-failure", "--random-init", "--num-envs", "2", "--steps", "110",
+                        "--out", str(tmp_path), *TINY])
+        tough = eval_main(["--protocol", "tough", "--random-init", "--trials", "2", "--envs-per-trial", "1",
+                           "--steps", "10", "--out", str(tmp_path), *TINY])
+    saved = json.loads((tmp_path / "eval_perception_failure.json").read_text())
+    assert set(saved["layouts"]) == {"up", "down", "discrete"} and saved["num_envs"] == 2
+    assert all(row["map_max_abs"] == 0.0 for row in saved["layouts"].values())  # the height map is zero throughout
+    assert saved["paper"]["Ours"]["Stair MXD"] == PAPER_COMPARISON["Ours"][3]
+    assert saved["best_mxd_m"] == pytest.approx(2.2)
+    md = (tmp_path / "eval_perception_failure.md").read_text()
+    assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in md
+    # an untrained controller stands still: stuck once a whole 2 s window has passed
+    assert pf["ours"]["Up Stair Success"] == 0.0 and saved["layouts"]["up"]["failures"]["stuck"] == 2
+    assert len(tough["rows"]) == 12 and all(len(r["trial_rates"]) == 2 for r in tough["rows"].values())
+    md = (tmp_path / "eval_tough.md").read_text()
+    assert "| 0.35 m | 0.0 % (sd 0.0) | 99.3 % | 0.30 m |" in md and "size 0.7, distance 1.3" in md

@@ -1,0 +1,139 @@
+"""play.py: the height map is non-zero before the drop and exactly zero from the drop step on (a fault reset
+cannot bring it back); time arguments; the no-policy message; --viewer without a display; and the headless CLI on
+the CPU with a freshly initialised controller writes its PNG, JSON and (where GL works) MP4, or says why not."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from mbc_rl import controller as controller_module
+from mbc_rl.controller import random_controller
+from mbc_rl.rollout import make_protocol_env, play_terrain, rollout
+
+REPO = Path(__file__).resolve().parents[1]
+# a 2 x 2 grid of the eval stairs (8 m tiles): a small hfield, quick to build and to render
+TINY = {"terrain.num_rows": 2, "terrain.num_cols": 2, "terrain.border_size": 2.0}
+TINY_ARGS = [a for k, v in TINY.items() for a in ("--set", f"{k}={v}")]
+
+
+@pytest.fixture
+def one_thread():
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)  # Warp's CPU kernels and torch's thread pool contend on 2 cores
+    yield
+    torch.set_num_threads(previous)
+
+
+def import_play():
+    sys.path.insert(0, str(REPO))
+    import play
+
+    return play
+
+
+@pytest.mark.parametrize("drop", [0, 7])
+def test_the_height_map_is_exactly_zero_from_the_drop_step_on(drop, one_thread):
+    steps = 14
+    env = make_protocol_env("go2_mbc", 3, "cpu", play_terrain("stairs"), steps, drop_step=drop, overrides=TINY)
+    resets = []
+
+    def fault_reset(t, env):  # a simulator-fault reset of robot 0 right after the drop must not relight its map
+        if t == drop + 2:
+            env.reset_idx(torch.tensor([0]))
+            resets.append(t)
+
+    traj = rollout(env, random_controller(), steps, drop_step=drop, on_step=fault_reset)
+    assert resets == [drop + 2]
+    if drop > 0:
+        assert (traj.heightmap_absmax[:drop] > 0).all()  # stairs (and noise) under every robot before the drop
+        assert traj.perception[:drop].all()
+    assert (traj.heightmap_absmax[drop:] == 0).all()
+    assert not traj.perception[drop:].any()
+    assert (traj.a_percep_norm > 0).all()  # the perceptive agent acts on what it sees
+
+
+def test_the_map_stays_on_without_a_drop(one_thread):
+    env = make_protocol_env("go2_mbc", 2, "cpu", play_terrain("stairs"), 6, overrides=TINY)
+    traj = rollout(env, random_controller(), 6)
+    assert (traj.heightmap_absmax > 0).all() and traj.perception.all()
+
+
+def test_time_arguments():
+    play = import_play()
+    assert play.parse_time("5s") == 250 and play.parse_time("250") == 250 and play.parse_time("2.5s") == 125
+    assert play.parse_time("0s") == 0
+    with pytest.raises(argparse.ArgumentTypeError):
+        play.parse_time("five")
+    with pytest.raises(SystemExit):
+        play.parse_args(["--drop-heightmap-at", "30s", "--duration", "20s"])
+
+
+def test_without_a_policy_the_message_says_how_to_train_one(tmp_path, monkeypatch):
+    monkeypatch.setattr(controller_module, "SHIPPED_POLICY", tmp_path / "none" / "model.pt")
+    with pytest.raises(FileNotFoundError) as error:
+        controller_module.find_checkpoint(None, None, str(tmp_path))
+    text = str(error.value)
+    assert "python train.py --task go2_mbc --stage 1" in text and "--stage 2" in text and "--random-init" in text
+    with pytest.raises(FileNotFoundError, match="--run nope"):
+        controller_module.find_checkpoint(None, "nope", str(tmp_path))
+
+
+def test_the_viewer_needs_a_display(monkeypatch):
+    from mbc_rl.render import LiveViewer
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(RuntimeError, match="needs a display"):
+        LiveViewer(None, 0, 0.02)
+
+
+def run_play(out: Path, extra_env: dict | None = None) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "play.py", "--random-init", "--num-envs", "2", "--duration", "1s",
+           "--drop-heightmap-at", "0.5s", "--terrain", "stairs", "--video-fps", "10", "--out", str(out), *TINY_ARGS]
+    return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **(extra_env or {})})
+
+
+def check_png_and_json(out: Path) -> dict:
+    png = out / "play.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    summary = json.loads((out / "play.json").read_text())
+    assert summary["robots"] == 2 and summary["steps"] == 50 and summary["drop_step"] == 25
+    assert summary["heightmap_max_abs_before_drop"] > 0 and summary["heightmap_max_abs_after_drop"] == 0
+    for key in ("falls_before_drop", "falls_after_drop", "mean_x_displacement_m", "walking_forward_after_drop"):
+        assert key in summary
+    assert summary["falls_before_drop"] + summary["falls_after_drop"] == summary["falls_total"]
+    return summary
+
+
+def test_play_cli_headless_random_init(tmp_path):
+    result = run_play(tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = check_png_and_json(tmp_path)
+    mp4 = tmp_path / "play.mp4"
+    if summary["video"].startswith("wrote"):
+        imageio = pytest.importorskip("imageio.v2")
+        frames = imageio.mimread(mp4)
+        assert len(frames) == 11 and frames[0].shape == (240, 320, 3)  # 1 s at 10 fps, both ends included
+        assert frames[0].std() > 5  # a picture, not a blank buffer
+    else:  # no GL or no imageio here: the run says so and still wrote the rest
+        assert summary["video"].startswith("no MP4:") and ("OpenGL" in summary["video"] or "imageio" in
+                                                          summary["video"])
+        assert "no MP4" in result.stdout and not mp4.exists()
+
+
+def test_play_cli_without_gl_says_so_and_writes_the_rest(tmp_path):
+    result = run_play(tmp_path, {"MUJOCO_GL": "disable"})
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = check_png_and_json(tmp_path)
+    assert summary["video"].startswith("no MP4: no OpenGL context") and "libosmesa6" in summary["video"]
+    assert "[play] no MP4: no OpenGL context" in result.stdout
+    assert not (tmp_path / "play.mp4").exists()
