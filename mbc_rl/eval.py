@@ -161,10 +161,10 @@ def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 
             "paper": {k: dict(zip(COMPARISON_COLUMNS, v)) for k, v in PAPER_COMPARISON.items()}}
 
 
-def perception_failure_markdown(result: dict, source: str) -> str:
+def perception_failure_markdown(result: dict) -> str:
     fmt = lambda v: (f"{v[0]:.0f} %", f"{v[1]:.0f} %", f"{v[2]:.0f} %", f"{v[3]:.2f}", f"{v[4]:.2f}")  # noqa: E731
     lines = ["| Method | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 6 + "|",
-             f"| **ours** ({source}) | " + " | ".join(fmt(list(result["ours"].values()))) + " |"]
+             "| **ours** | " + " | ".join(fmt(list(result["ours"].values()))) + " |"]
     lines += [f"| paper: {name} | " + " | ".join(fmt(v)) + " |" for name, v in PAPER_COMPARISON.items()]
     lines += ["", "| layout | success | MXD (m) | first flight | tilt | stuck | fault |", "|---" * 7 + "|"]
     for name, row in result["layouts"].items():
@@ -200,6 +200,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
+    if torch.device(args.device).type == "cpu":
+        torch.set_num_threads(1)  # torch's threads contend with Warp's CPU kernels: 1 thread is ~2.5x faster here
     if args.random_init:
         controller = random_controller(device=args.device, task=args.task)
     else:
@@ -216,7 +218,7 @@ def main(argv: list[str] | None = None) -> dict:
         table = tough_markdown(result)
     else:
         result = run_perception_failure(setup, args.num_envs, args.steps or 1000)
-        table = perception_failure_markdown(result, "this run")
+        table = perception_failure_markdown(result)
     result.update(controller=controller.source, device=args.device, seed=args.seed, overrides=setup.overrides,
                   seconds=time.time() - start)
     out = Path(args.out)
