@@ -6,10 +6,13 @@
     python train.py --task go2_mbc --stage 2                          # from the latest stage-1 checkpoint
     python train.py --task go2_mbc --stage 2 --stage1-checkpoint logs/go2_mbc/<run>/model_10000.pt
     python train.py --task go2_mbc --stage 2 --resume
+    torchrun --standalone --nproc_per_node=4 train.py --task go2_mbc --stage 1 --distributed   # one GPU per rank
 
 Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (TensorBoard events, model_<k>.pt, configs); the experiment
 is go2_mbc for stage 1 and go2_mbc_stage2 for stage 2. --resume continues the chosen run in its own directory.
 --max-iterations counts the iterations of this call.
+--distributed (under torchrun): rank r simulates --num-envs envs on cuda:<local rank> with seed + r; the networks stay
+identical on every rank (gradients averaged); rank 0 alone writes the run directory, logs and checkpoints.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import random
 from collections.abc import Callable
 from pathlib import Path
@@ -32,7 +36,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--task", default="go2_mbc", help="a registered task (envs.list_tasks())")
     p.add_argument("--stage", type=int, default=1, choices=sorted(STAGES), help="training stage")
     p.add_argument("--num-envs", type=int, default=None, help="default: the training config's (4096)")
-    p.add_argument("--device", default="cuda:0" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", default=None,
+                   help="default: cuda (cuda:<local rank> with --distributed) if available, else cpu")
     p.add_argument("--max-iterations", type=int, default=None, help="iterations to run now; default: the config's")
     p.add_argument("--seed", type=int, default=None, help="default: the training config's")
     p.add_argument("--run-name", default="", help="suffix of the run directory; with --resume, picks the run")
@@ -45,12 +50,45 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="training config override, e.g. --train-set runner.save_interval=50 (repeatable)")
     p.add_argument("--stage1-checkpoint", default=None, metavar="PATH",
                    help="stage 2: the stage-1 model_<k>.pt (or run directory) to start from; default: the latest")
+    p.add_argument("--distributed", action="store_true",
+                   help="multi-GPU under torchrun: one process per GPU, gradients averaged (NCCL; gloo on the CPU)")
     args = p.parse_args(argv)
+    world_size = int(os.getenv("WORLD_SIZE", "1"))
+    if args.distributed and "LOCAL_RANK" not in os.environ:
+        p.error("--distributed runs under torchrun: torchrun --nproc_per_node=N train.py ... --distributed")
+    if not args.distributed and world_size > 1:
+        p.error(f"launched as one of {world_size} processes (WORLD_SIZE): add --distributed")
+    args.device = resolve_device(args.device, args.distributed)
     if args.checkpoint is not None and not args.resume:
         p.error("--checkpoint selects what --resume continues: add --resume")
     if args.stage1_checkpoint is not None and (args.stage != 2 or args.resume):
         p.error("--stage1-checkpoint starts a new stage-2 run (a resumed run continues from its own checkpoint)")
     return args
+
+
+def resolve_device(device: str | None, distributed: bool) -> str:
+    """None -> cuda or cpu; a bare "cuda" -> cuda:<local rank> (rank 0 outside torchrun)."""
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    if device == "cuda":
+        return f"cuda:{int(os.getenv('LOCAL_RANK', '0')) if distributed else 0}"
+    return device
+
+
+def say(message: str) -> None:
+    """Print on rank 0 only (every rank runs the same lines)."""
+    from mbc_rl.distributed import global_rank
+
+    if global_rank() == 0:
+        print(message, flush=True)
+
+
+def ranks_note(runner) -> str:
+    """The console's note on the ranks under torchrun (empty on one process)."""
+    if not runner.is_distributed:
+        return ""
+    from mbc_rl.distributed import backend_for
+
+    return f" per rank x {runner.gpu_world_size} ranks ({backend_for(runner.device)})"
 
 
 def seed_everything(seed: int) -> None:
@@ -60,6 +98,10 @@ def seed_everything(seed: int) -> None:
 
 
 def write_json(path: Path, obj) -> None:
+    from mbc_rl.distributed import global_rank
+
+    if global_rank() != 0:  # one run directory, written by rank 0
+        return
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=2, default=str))
 
@@ -68,10 +110,12 @@ def run_stage1(args: argparse.Namespace, cfg) -> Path:
     """Stage 1: the ROA blind agent and the height-map VAE on the stage-1 terrains (RoaRunner)."""
     import envs
     from mbc_rl.checkpoint import new_run_dir, resolve_checkpoint
+    from mbc_rl.distributed import from_rank0, global_rank
     from mbc_rl.runners.roa_runner import RoaRunner
 
     cfg.seed = cfg.seed if args.seed is None else args.seed
-    seed_everything(cfg.seed)
+    rank = global_rank()
+    seed_everything(cfg.seed + rank)  # each rank its own envs and samples; the networks come from rank 0
     num_envs = args.num_envs or cfg.runner.num_envs
     experiment = cfg.runner.experiment_name
     checkpoint = None
@@ -80,22 +124,23 @@ def run_stage1(args: argparse.Namespace, cfg) -> Path:
         log_dir = checkpoint.parent
     else:
         log_dir = new_run_dir(args.log_dir, experiment, args.run_name)
-    env_overrides = {"seed": cfg.seed, **parse_set_args(args.env_set)}
+    checkpoint, log_dir = from_rank0((checkpoint, log_dir))  # rank 0's timestamp names the one run directory
+    env_overrides = {"seed": cfg.seed + rank, **parse_set_args(args.env_set)}
     env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=1, **env_overrides)
     train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
     runner = RoaRunner(env, train_dict, log_dir=str(log_dir), device=args.device)
     runner.add_git_repo_to_log(__file__)
     if checkpoint is not None:
         runner.load(str(checkpoint))
-        print(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}", flush=True)
+        say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
                else env.cfg)
-    print(f"[train] stage 1, task {args.task}, {num_envs} envs on {args.device}, logs in {log_dir}", flush=True)
+    say(f"[train] stage 1, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}, logs in {log_dir}")
     runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
-    print(f"[train] done at iteration {runner.current_learning_iteration}; tau {runner.vae_trainer.tau} "
-          f"(paper {runner.vae_trainer.tau_paper})", flush=True)
+    say(f"[train] done at iteration {runner.current_learning_iteration}; tau {runner.vae_trainer.tau} "
+        f"(paper {runner.vae_trainer.tau_paper})")
     return log_dir
 
 
@@ -103,6 +148,7 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     """Stage 2: the stage-1 blind agent and a new perceptive agent on the stage-2 terrains (MultiAgentRunner)."""
     import envs
     from mbc_rl.checkpoint import load_checkpoint, new_run_dir, resolve_checkpoint
+    from mbc_rl.distributed import from_rank0, global_rank
     from mbc_rl.runners.multi_agent_runner import (
         MultiAgentRunner,
         adopt_architecture,
@@ -111,7 +157,8 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     )
 
     cfg.seed = cfg.seed if args.seed is None else args.seed
-    seed_everything(cfg.seed)
+    rank = global_rank()
+    seed_everything(cfg.seed + rank)  # each rank its own envs and samples; the networks come from rank 0
     num_envs = args.num_envs or cfg.runner.num_envs
     train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
     checkpoint = stage1 = None
@@ -127,23 +174,24 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
             except (FileNotFoundError, ValueError) as error:
                 raise SystemExit(f"[train] {error}") from None
         log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
+    checkpoint, stage1, log_dir = from_rank0((checkpoint, stage1, log_dir))  # one run directory: rank 0's
     # "with the height-map noise on" (table "Heightmap Domain Randomizations"); --set may still turn it off
-    env_overrides = {"seed": cfg.seed, "heightmap_noise.enabled": True, **parse_set_args(args.env_set)}
+    env_overrides = {"seed": cfg.seed + rank, "heightmap_noise.enabled": True, **parse_set_args(args.env_set)}
     env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=2, **env_overrides)
     runner = MultiAgentRunner(env, train_dict, log_dir=str(log_dir), device=args.device, stage1_checkpoint=stage1)
     runner.add_git_repo_to_log(__file__)
     if checkpoint is not None:
         runner.load(str(checkpoint))
-        print(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}", flush=True)
+        say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
                else env.cfg)
-    print(f"[train] stage 2, task {args.task}, {num_envs} envs on {args.device}, blind agent from "
-          f"{runner.stage1_info.get('checkpoint') or train_dict['blind_init']}, gate {runner.gate.mode} "
-          f"tau {runner.gate.tau}, logs in {log_dir}", flush=True)
+    say(f"[train] stage 2, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}, blind agent from "
+        f"{runner.stage1_info.get('checkpoint') or train_dict['blind_init']}, gate {runner.gate.mode} "
+        f"tau {runner.gate.tau}, logs in {log_dir}")
     runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
-    print(f"[train] done at iteration {runner.current_learning_iteration}", flush=True)
+    say(f"[train] done at iteration {runner.current_learning_iteration}")
     return log_dir
 
 
@@ -154,10 +202,15 @@ STAGES: dict[int, Callable[[argparse.Namespace, object], Path]] = {1: run_stage1
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
     import envs
+    from mbc_rl import distributed
 
+    if args.distributed:  # joined before the run directory is chosen: rank 0 names it for every rank
+        distributed.init_process_group(args.device)
     cfg = envs.get_task(args.task).train_cfg(stage=args.stage)
     apply_overrides(cfg, parse_set_args(args.train_set))
-    return STAGES[args.stage](args, cfg)
+    log_dir = STAGES[args.stage](args, cfg)
+    distributed.shutdown()
+    return log_dir
 
 
 if __name__ == "__main__":

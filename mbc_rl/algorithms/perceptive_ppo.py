@@ -6,6 +6,7 @@ The PPO terms are the ones the blind agent uses (`ppo_terms` in roa_ppo.py, rsl-
 returns and checkpoints are rsl-rl's PPO unchanged. I_i is read from the stored observations (`gate_key`), written
 once per sample at collection time by the runner (mbc_rl/algorithms/perception_gate.py). One Adam over the actor and
 the critic, a fixed learning rate by default (table "PPO Parameters in Advanced Perceptual Policy Training").
+Multi-GPU: gradients averaged over the ranks before each step (rsl-rl's `reduce_parameters`), the KL rule as ROA-PPO's.
 """
 
 from __future__ import annotations
@@ -37,10 +38,10 @@ class PerceptivePPO(PPO):
         symmetry_cfg: dict | None = None,
         **ppo_kwargs,
     ) -> None:
-        # The update loop below is single-process and has no RND/symmetry terms: refuse rather than ignore
-        if multi_gpu_cfg is not None or rnd_cfg or symmetry_cfg:
-            raise ValueError("PerceptivePPO supports neither multi-GPU, RND nor symmetry augmentation")
-        super().__init__(actor, critic, storage, **ppo_kwargs)
+        # The update loop below has no RND/symmetry terms: refuse rather than ignore
+        if rnd_cfg or symmetry_cfg:
+            raise ValueError("PerceptivePPO supports neither RND nor symmetry augmentation")
+        super().__init__(actor, critic, storage, multi_gpu_cfg=multi_gpu_cfg, **ppo_kwargs)
         self.action_penalty_coef = action_penalty_coef
         self.gate_key = gate_key
 
@@ -61,6 +62,8 @@ class PerceptivePPO(PPO):
             losses = self.ppo_losses(batch)
             self.optimizer.zero_grad()
             losses.pop("total").backward()
+            if self.is_multi_gpu:
+                self.reduce_parameters()
             nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
             nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
             self.optimizer.step()

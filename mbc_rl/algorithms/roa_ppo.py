@@ -10,6 +10,8 @@ Per iteration `it` (set by the runner through `begin_iteration`):
   update on this data: it was collected by the z_hist policy, so PPO's importance ratios against z_priv would be
   off-policy (Deep-Whole-Body-Control's choice; extreme-parkour also runs PPO then).
 - Every iteration: the velocity estimator regresses v_t = privileged[:, :3] (MSE) with its own Adam (lr 1e-4).
+Multi-GPU (torchrun, mbc_rl/distributed.py): each of the three optimizers steps on gradients averaged over the ranks,
+and a KL-adaptive rate is rank 0's, from the KL averaged over the ranks (rsl-rl PPO's rule).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from itertools import chain
 import torch
 import torch.nn as nn
 
+from mbc_rl.distributed import all_reduce_mean, average_gradients, broadcast_float
 from mbc_rl.modules.roa_actor import RoaActor
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
@@ -77,13 +80,18 @@ def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
 
 
 def adapt_learning_rate(alg: PPO, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
-    """rsl-rl's KL-adaptive rule: /1.5 above 2 x desired KL, x1.5 below desired KL / 2, within [1e-5, 1e-2]."""
+    """rsl-rl's KL-adaptive rule: /1.5 above 2 x desired KL, x1.5 below desired KL / 2, within [1e-5, 1e-2].
+    On several ranks (rsl-rl's multi-GPU rule): the KL is averaged over the ranks, rank 0 sets the rate, all take it."""
     with torch.no_grad():
-        kl_mean = alg.actor.get_kl_divergence(old_params, new_params).mean().item()
-    if kl_mean > alg.desired_kl * 2.0:
-        alg.learning_rate = max(1e-5, alg.learning_rate / 1.5)
-    elif 0.0 < kl_mean < alg.desired_kl / 2.0:
-        alg.learning_rate = min(1e-2, alg.learning_rate * 1.5)
+        kl = alg.actor.get_kl_divergence(old_params, new_params).mean()
+    kl_mean = (all_reduce_mean(kl) if alg.is_multi_gpu else kl).item()
+    if alg.gpu_global_rank == 0:
+        if kl_mean > alg.desired_kl * 2.0:
+            alg.learning_rate = max(1e-5, alg.learning_rate / 1.5)
+        elif 0.0 < kl_mean < alg.desired_kl / 2.0:
+            alg.learning_rate = min(1e-2, alg.learning_rate * 1.5)
+    if alg.is_multi_gpu:
+        alg.learning_rate = broadcast_float(alg.learning_rate, alg.device)
     for group in alg.optimizer.param_groups:
         group["lr"] = alg.learning_rate
 
@@ -116,10 +124,11 @@ class RoaPPO(PPO):
     ) -> None:
         if not isinstance(actor, RoaActor):
             raise TypeError(f"RoaPPO needs a RoaActor, got {type(actor).__name__}")
-        # The ROA update loop below is single-process and has no RND/symmetry terms: refuse rather than ignore
-        if multi_gpu_cfg is not None or rnd_cfg or symmetry_cfg:
-            raise ValueError("RoaPPO supports neither multi-GPU, RND nor symmetry augmentation")
-        super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate, **ppo_kwargs)
+        # The ROA update loop below has no RND/symmetry terms: refuse rather than ignore
+        if rnd_cfg or symmetry_cfg:
+            raise ValueError("RoaPPO supports neither RND nor symmetry augmentation")
+        super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate,
+                         multi_gpu_cfg=multi_gpu_cfg, **ppo_kwargs)
         # PPO's Adam must not hold the estimator or history encoder: they have their own losses and optimizers
         self.optimizer = resolve_optimizer(optimizer)(
             chain(actor.policy_parameters(), critic.parameters()), lr=learning_rate
@@ -185,6 +194,7 @@ class RoaPPO(PPO):
         losses = self.ppo_losses(batch)
         self.optimizer.zero_grad()
         losses.pop("total").backward()
+        self.reduce_parameters()
         nn.utils.clip_grad_norm_(self.actor.policy_parameters(), self.max_grad_norm)
         nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
         self.optimizer.step()
@@ -200,6 +210,7 @@ class RoaPPO(PPO):
         loss = self.history_encoder_losses(batch)
         self.history_encoder_optimizer.zero_grad()
         loss.backward()
+        self.average_gradients(self.actor.history_encoder.parameters())
         nn.utils.clip_grad_norm_(self.actor.history_encoder.parameters(), self.max_grad_norm)
         self.history_encoder_optimizer.step()
         return {"history_encoder": loss.detach()}
@@ -212,9 +223,20 @@ class RoaPPO(PPO):
         loss = self.estimator_losses(batch)
         self.estimator_optimizer.zero_grad()
         loss.backward()
+        self.average_gradients(self.actor.estimator.parameters())
         nn.utils.clip_grad_norm_(self.actor.estimator.parameters(), self.max_grad_norm)
         self.estimator_optimizer.step()
         return loss.detach()
+
+    # --- multi-GPU -------------------------------------------------------------------------------------------------
+    def average_gradients(self, params) -> None:
+        """Average these parameters' gradients over the ranks (a no-op on one process)."""
+        if self.is_multi_gpu:
+            average_gradients(params, self.gpu_world_size, self.grad_reduce_bucket_mb)
+
+    def reduce_parameters(self) -> None:
+        # Only what PPO's Adam steps: the estimator and history encoder keep stale gradients of their own steps
+        self.average_gradients(chain(self.actor.policy_parameters(), self.critic.parameters()))
 
     def _adapt_learning_rate(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
         adapt_learning_rate(self, old_params, new_params)

@@ -5,7 +5,9 @@ agent sees in stage 1, then takes tau = the largest reconstruction error E_i = m
 terrain. In stage 2 the VAE is frozen and E_i <= tau marks a map as familiar.
 
 `HeightmapVAE` is the network; `HeightmapVAETrainer` trains it from each rollout's height maps and measures tau on
-envs it never trains on (a fixed random subset: "held-out" maps from the same terrain mix).
+envs it never trains on (a fixed random subset: "held-out" maps from the same terrain mix). On several ranks
+(`multi_gpu_cfg`, rsl-rl's dict) every step averages the gradients over the ranks and tau is the max over all ranks'
+held-out maps, so every rank holds the same VAE and the same tau.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import torch
 import torch.nn as nn
 
+from mbc_rl.distributed import all_gather_cat, average_gradients
 from rsl_rl.modules import MLP
 
 
@@ -87,6 +90,7 @@ class HeightmapVAETrainer:
         holdout_capacity: int = 50000,
         tau_paper: float = 0.08,
         seed: int = 0,
+        multi_gpu_cfg: dict | None = None,
     ) -> None:
         if num_envs < 2:
             raise ValueError("the VAE needs at least 2 envs: one to train on and one held out")
@@ -98,6 +102,7 @@ class HeightmapVAETrainer:
         self.max_grad_norm = max_grad_norm
         self.holdout_samples_per_iteration = holdout_samples_per_iteration
         self.tau_paper = tau_paper
+        self.world_size = multi_gpu_cfg["world_size"] if multi_gpu_cfg is not None else 1
         self.optimizer = torch.optim.Adam(vae.parameters(), lr=learning_rate)
         # A seeded random env subset (not a stride) so held-out envs cover every terrain column however the env
         # assigns envs to columns
@@ -126,6 +131,7 @@ class HeightmapVAETrainer:
                 loss, recon, kl = self.vae.loss(train[idx], self.kl_weight)
                 self.optimizer.zero_grad()
                 loss.backward()
+                average_gradients(self.vae.parameters(), self.world_size)
                 nn.utils.clip_grad_norm_(self.vae.parameters(), self.max_grad_norm)
                 self.optimizer.step()
                 recon_sum += recon.detach()
@@ -148,12 +154,15 @@ class HeightmapVAETrainer:
 
     @torch.no_grad()
     def compute_tau(self) -> float | None:
-        """tau = max reconstruction error over the held-out buffer (None until a map was seen)."""
-        if self.buffer_count == 0:
-            return self.tau
+        """tau = max reconstruction error over the held-out buffer, of every rank (None until a map was seen)."""
         self.vae.eval()
-        errors = torch.cat([self.vae.reconstruction_error(chunk)
-                            for chunk in self.buffer[: self.buffer_count].split(self.mini_batch_size)])
+        maps = self.buffer[: self.buffer_count]
+        errors = torch.cat([self.vae.reconstruction_error(chunk) for chunk in maps.split(self.mini_batch_size)]) \
+            if self.buffer_count else torch.zeros(0, device=self.device)
+        if self.world_size > 1:  # all ranks' held-out maps: the same tau and statistics everywhere
+            errors = all_gather_cat(errors)
+        if errors.numel() == 0:
+            return self.tau
         self.tau = errors.max().item()
         self.tau_stats = {"tau": self.tau, "holdout_mean": errors.mean().item(),
                           "holdout_p99": torch.quantile(errors, 0.99).item(), "holdout_maps": float(errors.numel())}

@@ -12,6 +12,7 @@ Per step t (docs/DESIGN.md, "Stage 2: MAPPO and the perception gate"):
     env.step(a_blind + a_percep); both agents store the env's reward
 Both critics read [o_t, v_t, e_t, h_t, a_percep, a_blind] with a_percep = the perceptive mean of t-1 and a_blind =
 the applied blind action of t-1 (zero after a reset). The frozen stage-1 VAE and tau live in the checkpoint.
+Under torchrun both agents average their gradients over the ranks (RoaRunner's setup); rank 0 logs and saves.
 """
 
 from __future__ import annotations
@@ -181,6 +182,11 @@ class MultiAgentRunner(RoaRunner):
                              f"{self.cfg['percep']['critic']}")
         self.percep_alg.critic.load_state_dict(self.alg.critic.state_dict())
 
+    def broadcast_parameters(self) -> None:
+        """Rank 0's blind agent, VAE and perceptive agent on every rank before training."""
+        super().broadcast_parameters()
+        self.percep_alg.broadcast_parameters()
+
     def _check_ready(self) -> None:
         if self.initialized_from is None:
             raise RuntimeError("the stage-2 runner has no initial weights: pass stage1_checkpoint= (a new run) or "
@@ -239,6 +245,8 @@ class MultiAgentRunner(RoaRunner):
         obs = self.env.get_observations().to(self.device)
         self.alg.train_mode()
         self.percep_alg.train_mode()
+        if self.is_distributed:
+            self.broadcast_parameters()
         self.logger.init_logging_writer()
         start_it = self.current_learning_iteration
         total_it = start_it + num_learning_iterations
@@ -287,12 +295,12 @@ class MultiAgentRunner(RoaRunner):
 
     # --- checkpoints ----------------------------------------------------------------------------------------------
     def save_checkpoint(self) -> str | None:
-        """model_<completed iterations>.pt in the log dir (needs a writer); tau is fixed in stage 2."""
+        """model_<completed iterations>.pt in the log dir (needs a writer: rank 0); tau is fixed in stage 2."""
+        self._saved_at = self.current_learning_iteration
         if self.logger.writer is None:
             return None
         path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
         self.save(path)
-        self._saved_at = self.current_learning_iteration
         return path
 
     def save(self, path: str, infos: dict | None = None) -> None:

@@ -3,6 +3,8 @@
 Each iteration: the rollout (acting on z_priv, or on z_hist every `history_encoder_interval` iterations), the VAE
 update on that rollout's height maps, the ROA-PPO update, TensorBoard logging and a one-line console summary. Every
 save measures tau on the held-out maps and writes the checkpoint atomically (mbc_rl/checkpoint.py).
+Under torchrun every rank runs this loop on its own envs with the networks kept identical (mbc_rl/distributed.py);
+rank 0 alone logs and writes checkpoints.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from tensordict import TensorDict
 
 from mbc_rl.algorithms.roa_ppo import RoaPPO
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint
+from mbc_rl.distributed import broadcast_module, init_process_group
 from mbc_rl.modules.heightmap_vae import HeightmapVAE, HeightmapVAETrainer
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
@@ -117,8 +120,22 @@ class RoaRunner(OnPolicyRunner):
         vae_cfg = self.cfg["vae"]
         self.heightmap_key = vae_cfg["heightmap_key"]
         self.vae = HeightmapVAE(obs[self.heightmap_key].shape[-1], **vae_cfg["model"]).to(self.device)
-        self.vae_trainer = HeightmapVAETrainer(self.vae, self.env.num_envs, self.device, **vae_cfg["trainer"])
+        self.vae_trainer = HeightmapVAETrainer(self.vae, self.env.num_envs, self.device, **vae_cfg["trainer"],
+                                               multi_gpu_cfg=self.cfg["multi_gpu"])
         self._saved_at: int | None = None
+
+    def _configure_multi_gpu(self) -> None:
+        """rsl-rl's torchrun setup, with gloo allowed for `--device cpu` (tests); NCCL on cuda:<local rank>."""
+        self.cfg["multi_gpu"] = init_process_group(self.device)
+        self.is_distributed = self.cfg["multi_gpu"] is not None
+        ranks = self.cfg["multi_gpu"] or {"global_rank": 0, "local_rank": 0, "world_size": 1}
+        self.gpu_global_rank, self.gpu_local_rank = ranks["global_rank"], ranks["local_rank"]
+        self.gpu_world_size = ranks["world_size"]
+
+    def broadcast_parameters(self) -> None:
+        """Rank 0's networks on every rank before training (rsl-rl's sync): the blind agent and the VAE."""
+        self.alg.broadcast_parameters()
+        broadcast_module(self.vae)
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         if init_at_random_ep_len:
@@ -127,6 +144,8 @@ class RoaRunner(OnPolicyRunner):
             )
         obs = self.env.get_observations().to(self.device)
         self.alg.train_mode()
+        if self.is_distributed:
+            self.broadcast_parameters()
         self.logger.init_logging_writer()
         start_it = self.current_learning_iteration
         total_it = start_it + num_learning_iterations
@@ -161,8 +180,10 @@ class RoaRunner(OnPolicyRunner):
             self.save_checkpoint()
 
     def save_checkpoint(self) -> str | None:
-        """Measure tau on the held-out maps, log it, save model_<completed iterations>.pt (needs a log_dir)."""
+        """Measure tau on the held-out maps, log it, save model_<completed iterations>.pt (needs a log_dir and rank 0).
+        Every rank calls it at the same iterations: tau is a collective over the ranks' held-out maps."""
         self.vae_trainer.compute_tau()
+        self._saved_at = self.current_learning_iteration  # on every rank, so none measures tau again at the end
         stats = self.vae_trainer.tau_stats
         if stats:
             self._log_scalars(self.current_learning_iteration - 1, {
@@ -173,7 +194,6 @@ class RoaRunner(OnPolicyRunner):
             return None
         path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
         self.save(path)
-        self._saved_at = self.current_learning_iteration
         return path
 
     def _log_scalars(self, it: int, scalars: dict[str, float]) -> None:
