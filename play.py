@@ -92,9 +92,9 @@ def summary(traj, drop: int | None) -> dict:
                                                traj.reset[drop:], traj.dt)
     walking = alive & after["success"] & (traj.x[-1] > traj.x[drop])
     before_map, after_map = traj.heightmap_absmax[:drop], traj.heightmap_absmax[drop:]
+    fell_after = (fall >= drop) & (fall <= traj.steps)
     out.update({
-        "falls_before_drop": int((fall < drop).sum()), "falls_after_drop": int(((fall >= drop) &
-                                                                                (fall <= traj.steps)).sum()),
+        "falls_before_drop": int((fall < drop).sum()), "falls_after_drop": int(fell_after.sum()),
         "alive_at_drop": int(alive.sum()),
         "walking_forward_after_drop": walking.sum().item() / max(int(alive.sum()), 1),
         "x_displacement_after_drop_m": (metrics.x_displacement(traj.x[drop:], after["fail_step"])[alive].mean().item()

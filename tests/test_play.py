@@ -16,7 +16,7 @@ import torch
 
 from mbc_rl import controller as controller_module
 from mbc_rl.controller import random_controller
-from mbc_rl.rollout import make_protocol_env, play_terrain, rollout
+from mbc_rl.rollout import Trajectory, make_protocol_env, play_terrain, rollout
 
 REPO = Path(__file__).resolve().parents[1]
 # a 2 x 2 grid of the eval stairs (8 m tiles): a small hfield, quick to build and to render
@@ -64,6 +64,34 @@ def test_the_map_stays_on_without_a_drop(one_thread):
     env = make_protocol_env("go2_mbc", 2, "cpu", play_terrain("stairs"), 6, overrides=TINY)
     traj = rollout(env, random_controller(), 6)
     assert (traj.heightmap_absmax > 0).all() and traj.perception.all()
+
+
+def scripted_trajectory(steps: int = 500, n: int = 4) -> Trajectory:
+    dt = 0.02
+    x = (torch.arange(steps + 1, dtype=torch.float32) * dt).view(-1, 1).repeat(1, n)
+    zeros, false = torch.zeros(steps + 1, n), torch.zeros(steps + 1, n, dtype=torch.bool)
+    decision = torch.zeros(steps, n)
+    return Trajectory(dt=dt, x=x, y=zeros.clone(), z=zeros.clone(), roll=zeros.clone(), pitch=zeros.clone(),
+                      forward_speed=zeros + 1.0, command_x=zeros + 1.0, collision=false.clone(), reset=false.clone(),
+                      heightmap_absmax=zeros + 0.5, perception=~false, a_blind_norm=decision, a_percep_norm=decision,
+                      recon_error=decision, familiar=decision.bool(), origin=torch.zeros(n, 3))
+
+
+def test_the_summary_counts_falls_around_the_drop_and_who_kept_walking():
+    play = import_play()
+    traj = scripted_trajectory()
+    drop = 250
+    traj.heightmap_absmax[drop:] = 0.0
+    traj.roll[100:, 1] = 1.5  # robot 1 falls before the drop
+    traj.x[301:, 2] = traj.x[300, 2] + 0.005  # robot 2 stops 1 s after the drop: stuck at step 396
+    traj.pitch[450:, 3] = -1.4  # robot 3 falls after the drop
+    out = play.summary(traj, drop)
+    assert (out["falls_before_drop"], out["falls_after_drop"], out["falls_total"]) == (1, 1, 2)
+    assert out["alive_at_drop"] == 3 and out["walking_forward_after_drop"] == pytest.approx(1 / 3)
+    # up to the first fall (x of the sample before it); a stuck robot keeps the x where it stopped
+    assert out["mean_x_displacement_m"] == pytest.approx((10.0 + 1.98 + 6.005 + 8.98) / 4, abs=1e-4)
+    assert out["heightmap_max_abs_before_drop"] == 0.5 and out["heightmap_max_abs_after_drop"] == 0.0
+    assert play.summary(traj, None)["falls_total"] == 2 and "falls_after_drop" not in play.summary(traj, None)
 
 
 def test_time_arguments():
