@@ -32,7 +32,8 @@ def quietly(fn, *args, **kwargs):
 
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
-    """A one-iteration stage-1 run and a two-iteration stage-2 run from it, on the fake env (the real obs shapes)."""
+    """One-iteration stage-1 and stage-2 runs, on the fake env (the real obs shapes); the perceptive agent updates
+    on iteration 0 (only the blind agent's first iteration is a history-encoder one)."""
     torch.manual_seed(0)
     cfg = stage1_blind()
     cfg.vae.mini_batch_size = 64
@@ -41,8 +42,8 @@ def checkpoints(tmp_path_factory):
     s2 = tmp_path_factory.mktemp("s2") / "run"
     runner = quietly(MultiAgentRunner, FakeLeggedEnv(num_envs=8, seed=1), train_cfg(stage=2).to_rsl_rl_dict("s2"),
                      log_dir=str(s2), stage1_checkpoint=s1 / "model_1.pt")
-    quietly(runner.learn, 2)
-    return s1 / "model_1.pt", s2 / "model_2.pt"
+    quietly(runner.learn, 1)
+    return s1 / "model_1.pt", s2 / "model_1.pt"
 
 
 def inputs(batch: int, seed: int = 0) -> tuple[torch.Tensor, ...]:
