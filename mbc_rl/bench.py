@@ -200,9 +200,10 @@ def _call_site() -> str:
     site = f"{_where(frame.f_code.co_filename)}:{frame.f_lineno} ({frame.f_code.co_name})"
     if not frame.f_code.co_filename.startswith(str(REPO)):
         caller = frame.f_back
-        while caller is not None and not caller.f_code.co_filename.startswith(str(REPO)):
+        while caller is not None and (not caller.f_code.co_filename.startswith(str(REPO))
+                                      or caller.f_code.co_filename == _THIS):  # past the bench's own proxies
             caller = caller.f_back
-        if caller is not None and caller.f_code.co_filename != _THIS:
+        if caller is not None:
             site += f" <- {_where(caller.f_code.co_filename)}:{caller.f_lineno}"
     return site
 
