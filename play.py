@@ -122,7 +122,7 @@ def plot(traj, drop: int | None, robot: int, path: Path, title: str) -> None:
     ax[0].set_ylabel("x displacement (m)")
     ax[1].plot(t, tr.forward_speed.mean(dim=1), color="k", lw=1.5, label="mean forward speed")
     ax[1].plot(t, tr.forward_speed[:, robot], color="C0", lw=0.8, label=f"robot {robot}")
-    ax[1].plot(t, tr.command_x.mean(dim=1), color="C3", ls="--", label="command")
+    ax[1].plot(t, tr.command_x.mean(dim=1), color="C2", lw=1.5, label="command")  # red dashed is the drop
     ax[1].set_ylabel("speed (m/s)")
     ax[2].plot(t, tr.roll[:, robot], label=f"roll, robot {robot}")
     ax[2].plot(t, tr.pitch[:, robot], label=f"pitch, robot {robot}")
