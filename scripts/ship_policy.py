@@ -1,0 +1,62 @@
+"""Turn a training checkpoint into the weights we ship: no optimizer states, tensors in float16.
+
+    python scripts/ship_policy.py CKPT --stage 1 --card "NVIDIA H100 80GB HBM3" --num-envs 4096
+
+Writes resources/policies/go2_mbc/stage<k>.pt and updates manifest.json beside it. The file keeps the
+checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
+read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import subprocess
+from pathlib import Path
+
+import torch
+
+from mbc_rl.checkpoint import atomic_save
+
+DEST = Path("resources/policies/go2_mbc")
+
+
+def strip(obj):
+    """Drop optimizer states; float tensors to float16."""
+    if isinstance(obj, dict):
+        return {k: strip(v) for k, v in obj.items() if "optimizer" not in str(k)}
+    if isinstance(obj, torch.Tensor) and obj.is_floating_point():
+        return obj.detach().to("cpu", torch.float16)
+    return obj
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("checkpoint")
+    p.add_argument("--stage", type=int, choices=(1, 2), required=True)
+    p.add_argument("--card", required=True)
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--steps-per-env", type=int, default=21)
+    p.add_argument("--git-commit", help="the commit the run trained at (default: HEAD)")
+    args = p.parse_args()
+    state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    DEST.mkdir(parents=True, exist_ok=True)
+    out = DEST / f"stage{args.stage}.pt"
+    atomic_save(strip(state), out)
+    manifest_path = DEST / "manifest.json"
+    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
+    commit = args.git_commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                                               text=True).stdout.strip()
+    manifest[f"stage{args.stage}"] = {
+        "file": out.name, "format": state.get("format"), "iterations": int(state["iter"]),
+        "env_steps": int(state["iter"]) * args.num_envs * args.steps_per_env, "num_envs": args.num_envs,
+        "date": datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
+        "tau": float(state.get("tau", state.get("vae_tau"))), "size_bytes": out.stat().st_size,
+    }
+    manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
+    print(json.dumps(manifest[f"stage{args.stage}"]))
+
+
+if __name__ == "__main__":
+    main()
