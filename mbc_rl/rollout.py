@@ -16,6 +16,7 @@ from typing import Callable
 import torch
 
 from configs import terrain as layouts
+from configs.overrides import apply_overrides
 from configs.terrain import STAGE2_MIX, TerrainCfg
 from mbc_rl.controller import MbcController
 
@@ -62,8 +63,6 @@ def protocol_env_cfg(task: str, terrain: TerrainCfg, steps: int, drop_step: int 
         # the env's own schedule darkens the map from episode time drop_step * dt (half a step early against
         # float round-off); rollout() also flips the permanent switch, so a fault reset cannot bring it back
         base.update({"perception_failure.mode": "from_time", "perception_failure.off_time_s": (drop_step - 0.5) * dt})
-    from configs.overrides import apply_overrides
-
     return apply_overrides(cfg, {**base, **(overrides or {})})
 
 
