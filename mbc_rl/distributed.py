@@ -51,7 +51,7 @@ def init_process_group(device: str | torch.device) -> dict | None:
     if not dist.is_initialized():
         dist.init_process_group(backend=backend_for(device), rank=rank, world_size=world_size)
     elif dist.get_world_size() != world_size or dist.get_rank() != rank:
-        raise RuntimeError(f"a process group of {dist.get_world_size()} ranks is already up, torchrun says {world_size}")
+        raise RuntimeError(f"a process group of {dist.get_world_size()} ranks is already up; torchrun: {world_size}")
     return {"global_rank": rank, "local_rank": local_rank, "world_size": world_size}
 
 
