@@ -8,7 +8,7 @@ the height map is exactly zero for the rest of the run. Writes under --out: play
 headless; a corner square is green while perception is on, red after the drop), play.png (x displacement, speed vs
 command, roll / pitch, |a_blind| and |a_percep|, the VAE gate E <= tau, drop marked) and play.json (falls before /
 after the drop, mean x displacement, fraction still walking forward after the drop). Without --checkpoint / --run
-it uses the shipped policy (resources/policies/go2_mbc/model.pt) or says how to train one.
+it uses the shipped policy (resources/policies/go2_mbc/, manifest: stage 2, else stage 1) or says how to train one.
 """
 
 from __future__ import annotations

@@ -32,7 +32,7 @@ from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT, MbcDeployPolicy, load_
 from mbc_rl.modules.perceptive_actor import BLIND_ACTION_NOW_KEY
 from rsl_rl.utils import resolve_class
 
-SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "resources" / "policies" / "go2_mbc" / "model.pt"
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "resources" / "policies" / "go2_mbc"  # scripts/ship_policy.py
 DEPLOY_INPUTS = ("proprio", "proprio_history", "heightmap", "last_a_percep")
 DEPLOY_OUTPUTS = ("joint_targets", "actions", "a_percep")
 
@@ -211,14 +211,14 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
 
 
 def no_policy_message(log_dir: str = "logs") -> str:
-    return (f"no policy: none given (--checkpoint PATH or --run NAME) and none shipped at {SHIPPED_POLICY}.\n"
+    return (f"no policy: none given (--checkpoint PATH or --run NAME) and none shipped in {SHIPPED_DIR}.\n"
             "Train one (stage 1, then stage 2 from it):\n"
             "  python train.py --task go2_mbc --stage 1 --num-envs 4096 --device cuda\n"
             "  python train.py --task go2_mbc --stage 2 --num-envs 4096 --device cuda\n"
             f"then pass --run NAME (a run under {log_dir}/) or --checkpoint "
             f"{log_dir}/go2_mbc_stage2/<run>/model_<k>.pt (a stage-1 model_<k>.pt\n"
             "runs the blind agent alone), or ship one with\n"
-            f"  python -m mbc_rl.export --checkpoint PATH --out {SHIPPED_POLICY.parent}\n"
+            "  python scripts/ship_policy.py logs/go2_mbc_stage2/<run>/model_<k>.pt --stage 2 --card NAME\n"
             "Without training: --random-init runs a freshly initialised controller.")
 
 
@@ -239,6 +239,20 @@ def find_checkpoint(checkpoint: str | None, run: str | None, log_dir: str = "log
                 continue
         raise FileNotFoundError(f"--run {run}: no run of that name with a checkpoint under {log_dir}/go2_mbc_stage2 "
                                 f"or {log_dir}/go2_mbc")
-    if SHIPPED_POLICY.is_file():
-        return SHIPPED_POLICY
+    shipped = shipped_policy()
+    if shipped is not None:
+        return shipped
     raise FileNotFoundError(no_policy_message(log_dir))
+
+
+def shipped_policy(directory: Path | None = None) -> Path | None:
+    """The shipped policy: the manifest's stage-2 file (both agents), else its stage-1 file (blind agent)."""
+    directory = SHIPPED_DIR if directory is None else directory
+    manifest = directory / "manifest.json"
+    if not manifest.is_file():
+        return None
+    entries = json.loads(manifest.read_text())
+    for stage in ("stage2", "stage1"):
+        if stage in entries and (directory / entries[stage]["file"]).is_file():
+            return directory / entries[stage]["file"]
+    return None

@@ -1,6 +1,6 @@
 """Export the whole MBC controller (both agents, summed action, joint targets) as one deployable file.
 
-    python -m mbc_rl.export --checkpoint logs/go2_mbc_stage2/<run>/model_<k>.pt --out resources/policies/go2_mbc
+    python -m mbc_rl.export --checkpoint logs/go2_mbc_stage2/<run>/model_<k>.pt --out out/export
     python -m mbc_rl.export --random-init --out out/export
 
 Writes in --out:
@@ -10,10 +10,8 @@ Writes in --out:
                    joint_targets = default_joint_pos + action_scale * clip(actions, -clip_actions, clip_actions),
                    the env's PD targets (rad); feed a_percep back as last_a_percep at the next step (zeros at start);
                    heightmap = zeros when perception is down;
-- controller.json  inputs, outputs, layouts, joint order, the target formula and its constants, rates, tau;
-- model.pt         (with --checkpoint) the checkpoint without optimizer states, which play.py and the eval load
-                   (plus the run's env_cfg.json when there is one): in resources/policies/go2_mbc/ it is the
-                   shipped policy.
+- controller.json  inputs, outputs, layouts, joint order, the target formula and its constants, rates, tau.
+The checkpoint play.py and the eval load by default is shipped by scripts/ship_policy.py, not by this module.
 """
 
 from __future__ import annotations
@@ -21,14 +19,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import shutil
 import warnings
 from pathlib import Path
 
 import torch
 
 from configs.env import JOINT_NAMES
-from mbc_rl.checkpoint import atomic_save, load_checkpoint
 from mbc_rl.controller import DEPLOY_INPUTS, DEPLOY_OUTPUTS, DeployController, MbcController, load_controller, \
     random_controller
 
@@ -102,31 +98,13 @@ def metadata(controller: MbcController, task: str = "go2_mbc") -> dict:
     }
 
 
-def slim_checkpoint(src: str | Path, dst: str | Path) -> Path:
-    """The checkpoint without optimizer states (what inference needs), written atomically; the run's env_cfg.json
-    is copied beside it so the control constants travel with it."""
-    def strip(node):
-        if isinstance(node, dict):
-            return {k: strip(v) for k, v in node.items() if "optimizer" not in k}
-        return node
-
-    atomic_save(strip(load_checkpoint(src, map_location="cpu")), dst)
-    env_cfg = Path(src).parent / "env_cfg.json"
-    if env_cfg.is_file() and env_cfg.resolve() != (Path(dst).parent / "env_cfg.json").resolve():
-        shutil.copyfile(env_cfg, Path(dst).parent / "env_cfg.json")
-    return Path(dst)
-
-
-def export_all(controller: MbcController, out: str | Path, checkpoint: str | Path | None = None,
-               task: str = "go2_mbc") -> dict[str, Path]:
+def export_all(controller: MbcController, out: str | Path, task: str = "go2_mbc") -> dict[str, Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = {"torchscript": export_torchscript(controller, out / "controller.pt"),
              "onnx": export_onnx(controller, out / "controller.onnx")}
     files["metadata"] = out / "controller.json"
     files["metadata"].write_text(json.dumps(metadata(controller, task), indent=2))
-    if checkpoint is not None:
-        files["checkpoint"] = slim_checkpoint(checkpoint, out / "model.pt")
     return files
 
 
@@ -140,7 +118,7 @@ def main(argv: list[str] | None = None) -> dict[str, Path]:
     args = p.parse_args(argv)
     controller = random_controller(task=args.task) if args.random_init else load_controller(args.checkpoint, "cpu",
                                                                                               args.task)
-    files = export_all(controller, args.out, args.checkpoint, args.task)
+    files = export_all(controller, args.out, args.task)
     for kind, path in files.items():
         print(f"[export] {kind}: {path}")
     return files

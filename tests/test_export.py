@@ -1,6 +1,6 @@
 """The exported controller (TorchScript and ONNX) computes what the eager MbcController computes: from a random
 init, from a stage-2 checkpoint (both agents, a_percep fed back over several steps, lit and dark height maps) and
-from a stage-1 checkpoint (blind agent, a_percep exactly 0); the joint-target formula; the slim checkpoint and the
+from a stage-1 checkpoint (blind agent, a_percep exactly 0); the joint-target formula and the
 metadata; the observation shapes the controller assumes match the real env's."""
 
 from __future__ import annotations
@@ -113,13 +113,6 @@ def test_stage2_checkpoint_exports_match_the_eager_controller_over_steps(checkpo
         np.testing.assert_allclose(onnx_out[1], step.actions.numpy(), rtol=1e-5, atol=1e-5)
         torch.testing.assert_close(step.a_blind + step.a_percep, step.actions)
         assert step.a_percep.abs().max() > 0  # trained away from its zero-initialised head: both agents act
-    # the slim checkpoint drops optimizer states and loads to the same controller
-    slim = torch.load(files["checkpoint"], weights_only=False)
-    assert "optimizer_state_dict" not in slim["blind"] and "optimizer_state_dict" not in slim["percep"]
-    again = load_controller(files["checkpoint"])
-    for a, b in zip(controller.deploy.state_dict().values(), again.deploy.state_dict().values()):
-        assert torch.equal(a, b)
-    assert again.tau == controller.tau
 
 
 def test_stage1_checkpoint_is_the_blind_agent_with_a_zero_perceptive_action(checkpoints, tmp_path):
@@ -149,3 +142,14 @@ def test_the_assumed_observation_shapes_are_the_real_envs():
     real = {k: tuple(v.shape[1:]) for k, v in env.get_observations().items()}
     assert obs_shapes_for("go2_flat") == real
     assert obs_shapes_for("go2_mbc") == real
+
+
+def test_the_shipped_policy_loads_as_a_controller_and_exports(tmp_path):
+    from mbc_rl.controller import shipped_policy
+
+    path = shipped_policy()
+    if path is None:
+        pytest.skip("no policy shipped under resources/policies/go2_mbc")
+    controller = load_controller(path)  # float16 weights, cast back by load_state_dict
+    assert all(p.dtype == torch.float32 for p in controller.deploy.parameters())
+    assert_files_match_eager(controller, tmp_path)

@@ -104,8 +104,19 @@ def test_time_arguments():
         play.parse_args(["--drop-heightmap-at", "30s", "--duration", "20s"])
 
 
+def test_the_shipped_policy_is_the_manifests_stage2_file_else_its_stage1_file(tmp_path):
+    assert controller_module.shipped_policy(tmp_path) is None
+    (tmp_path / "stage1.pt").write_bytes(b"1")
+    (tmp_path / "manifest.json").write_text(json.dumps({"stage1": {"file": "stage1.pt"}}))
+    assert controller_module.shipped_policy(tmp_path) == tmp_path / "stage1.pt"
+    (tmp_path / "stage2.pt").write_bytes(b"2")
+    (tmp_path / "manifest.json").write_text(json.dumps({"stage1": {"file": "stage1.pt"},
+                                                        "stage2": {"file": "stage2.pt"}}))
+    assert controller_module.shipped_policy(tmp_path) == tmp_path / "stage2.pt"
+
+
 def test_without_a_policy_the_message_says_how_to_train_one(tmp_path, monkeypatch):
-    monkeypatch.setattr(controller_module, "SHIPPED_POLICY", tmp_path / "none" / "model.pt")
+    monkeypatch.setattr(controller_module, "SHIPPED_DIR", tmp_path / "none")
     with pytest.raises(FileNotFoundError) as error:
         controller_module.find_checkpoint(None, None, str(tmp_path))
     text = str(error.value)
