@@ -93,7 +93,7 @@ class RunnerCfg:
     save_interval: int = 100  # (ours)
     experiment_name: str = "go2_mbc"
     logger: str = "tensorboard"
-    check_for_nan: bool = True
+    check_for_nan: bool = False  # (ours) 8 host syncs per step; the env already resets non-finite worlds
     actor_obs: list[str] = field(default_factory=lambda: ["proprio", "proprio_history", "privileged", "a_percep"])
     critic_obs: list[str] = field(  # the paper's s_critic = [o_t, v_t, e_t, h_t, a_percep, a_blind]
         default_factory=lambda: ["proprio", "privileged", "heightmap", "a_percep", "a_blind"])

@@ -103,6 +103,8 @@ class LeggedEnv(VecEnv):
         self.nan_resets = torch.zeros((), dtype=torch.long, device=dev)
         self.unstable_resets = torch.zeros((), dtype=torch.long, device=dev)
         self.gravity_world = torch.tensor([[0.0, 0.0, -1.0]], **f32).expand(n, 3)
+        sc = self.cfg.obs.scales
+        self._command_scale = torch.tensor([sc.command_lin, sc.command_lin, sc.command_yaw], **f32)
         self._step_count = 0
         self._resample_every = max(1, int(round(self.cfg.commands.resampling_time / self.dt)))
         self._push_every = max(1, int(round(self.cfg.randomization.push_interval_s / self.dt)))
@@ -297,11 +299,10 @@ class LeggedEnv(VecEnv):
 
     def _proprio(self) -> torch.Tensor:
         s, nz, n = self.cfg.obs.scales, self.cfg.obs.noise, self.num_envs
-        cmd_scale = torch.tensor([s.command_lin, s.command_lin, s.command_yaw], device=self.device)
         return torch.cat([
             (self.base_ang_vel + self._noise((n, 3), nz.ang_vel)) * s.ang_vel,
             self.projected_gravity + self._noise((n, 3), nz.gravity),
-            self.commands * cmd_scale,
+            self.commands * self._command_scale,
             (self.joint_pos - self.default_joint_pos + self._noise((n, 12), nz.joint_pos)) * s.joint_pos,
             (self.joint_vel + self._noise((n, 12), nz.joint_vel)) * s.joint_vel,
             self.actions,

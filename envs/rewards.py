@@ -36,7 +36,7 @@ class RewardState:
     dt: float  # policy step, s
 
 
-HIP_JOINTS = [0, 3, 6, 9]
+HIP_JOINTS = slice(0, 12, 3)  # FL, FR, RL, RR hips; a slice, not a list: list indexing copies to the device
 
 
 def _reward_tracking_lin_vel(s: RewardState, cfg: RewardCfg) -> torch.Tensor:

@@ -92,12 +92,14 @@ class Simulator:
             self._strength = wp.ones((n, j), dtype=float)
             self._limits = wp.array(list(control.torque_limits), dtype=float)
             self._torque = wp.zeros((n, j), dtype=float)
-            self._reset_mask = wp.zeros(n, dtype=bool)
 
         view = wp.to_torch
         self.qpos, self.qvel, self.ctrl = view(self.data.qpos), view(self.data.qvel), view(self.data.ctrl)
         self.sensordata = view(self.data.sensordata)
         self.geom_xpos = view(self.data.geom_xpos)
+        self.qacc, self.qacc_warmstart = view(self.data.qacc), view(self.data.qacc_warmstart)
+        self.qfrc_applied, self.time = view(self.data.qfrc_applied), view(self.data.time)
+        self.qpos0 = torch.as_tensor(mjm.qpos0, dtype=torch.float32, device=self.torch_device)
         self.overflow = view(self.data.overflow)
         self.body_mass, self.body_ipos = view(self.model.body_mass), view(self.model.body_ipos)
         self.geom_friction = view(self.model.geom_friction)
@@ -105,7 +107,6 @@ class Simulator:
         self.delay_steps = view(self._delay)
         self.kp, self.kd, self.motor_strength = view(self._kp), view(self._kd), view(self._strength)
         self.torques = view(self._torque)
-        self.reset_mask = view(self._reset_mask)
         self.kp.fill_(control.kp)
         self.kd.fill_(control.kd)
         # Nominal values the randomization scales from (row 0 is the XML's model).
@@ -164,10 +165,17 @@ class Simulator:
         self.reset_worlds_masked(mask)
 
     def reset_worlds_masked(self, mask: torch.Tensor) -> None:
-        """As `reset_worlds`, for a boolean mask [num_envs]: no host read of which worlds."""
-        self.reset_mask.copy_(mask)
-        with self._on_sim_stream():
-            mjw.reset_data(self.model, self.data, reset=self._reset_mask)
+        """As `reset_worlds`, for a boolean mask [num_envs]: no host read of which worlds.
+
+        Torch writes of the state that carries over between steps (what `mujoco_warp.reset_data` resets for
+        this model: no mocap, actuator activation or equality constraints), not `reset_data` itself, whose
+        per-call kernel rebuild costs milliseconds of host time.
+        """
+        m1 = mask[:, None]
+        self.qpos.copy_(torch.where(m1, self.qpos0, self.qpos))
+        for buf in (self.qvel, self.qacc, self.qacc_warmstart, self.qfrc_applied, self.ctrl, self.sensordata):
+            buf.masked_fill_(m1, 0.0)
+        self.time.masked_fill_(mask, 0.0)
 
     def forward(self) -> None:
         """Recompute kinematics and contacts after writing qpos (used at start-up)."""
