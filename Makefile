@@ -1,5 +1,8 @@
 # One virtual environment for everything; torch 2.13.0 first (the local CPU build on our machines).
 VENV ?= .venv
+# Headless MuJoCo rendering on machines without a display (play.py says so and goes on if GL is missing).
+export MUJOCO_GL ?= osmesa
+export PYOPENGL_PLATFORM ?= osmesa
 PY := $(VENV)/bin/python
 
 $(VENV)/.installed: pyproject.toml
@@ -12,10 +15,10 @@ $(VENV)/.installed: pyproject.toml
 install: $(VENV)/.installed
 
 demo: $(VENV)/.installed
-	$(PY) play.py --drop-heightmap-at 5s --terrain stairs --num-envs 16 --duration 10s --device cpu --out out/demo
+	$(PY) play.py --drop-heightmap-at 5s --terrain stairs --num-envs 8 --duration 10s --device cpu --out out/demo
 
 test: $(VENV)/.installed
-	$(PY) -m pytest -q tests
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q tests  # one torch thread: tiny ops on 2 cores run faster unthreaded
 
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
