@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # One device call of training (shared/gpu/README.md explains the package stash): stage 1 for S1
 # seconds, then stage 2 for S2 seconds from the newest stage-1 checkpoint, at NUM_ENVS envs.
-# Resumes from runs carried in under runs/ (RESUME=1). Writes the newest checkpoint of each stage,
-# its TensorBoard events and the console logs under $OUT (flat: the device returns 2 folders deep).
+# Resumes from runs carried in under runs/ (RESUME=1). Writes under $OUT (flat: the device returns
+# files 2 folders deep, 16 MB each, 8 files): each stage's newest checkpoint when it fits, its shipped
+# weights (scripts/ship_policy.py) and manifest.json, TensorBoard events and the console logs.
 #   S1=280 S2=150 bash scripts/device_train.sh
 set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}
@@ -16,12 +17,21 @@ if [ "$S2" -gt 0 ]; then
   timeout "$S2" python train.py --task go2_mbc --stage 2 --num-envs "$N" --device cuda --max-iterations 100000 \
     --log-dir "$LOG" --train-set runner.save_interval="$SAVE" > "$OUT/train_stage2.log" 2>&1
 fi
+card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
+commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
+stage=0
 for exp in go2_mbc go2_mbc_stage2; do
+  stage=$((stage + 1))
   run=$(ls -d "$LOG/$exp"/*/ 2>/dev/null | sort | tail -1)
   [ -n "$run" ] || continue
   ckpt=$(ls -t "$run"/model_*.pt 2>/dev/null | head -1)
-  [ -n "$ckpt" ] && cp "$ckpt" "$OUT/$exp.pt"
+  [ -n "$ckpt" ] || continue
+  # the full checkpoint (optimizers: resumable) when it fits the 16 MB return limit; shipped weights always
+  [ "$(stat -c %s "$ckpt")" -lt 16000000 ] && cp "$ckpt" "$OUT/$exp.pt"
+  python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" \
+    && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
   tar czf "$OUT/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
 done
+[ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
 tail -n 3 "$OUT"/train_stage*.log 2>/dev/null
 ls -la "$OUT"
