@@ -43,6 +43,7 @@ class ControlCfg:
 class InitStateCfg:
     base_height: float = 0.42  # spawn height above the tile platform: clears fully stretched legs (0.45 m hip-to-sole)
     spawn_xy_range: float = 0.5  # m, uniform offset from the tile centre, inside its flat platform
+    yaw_range: tuple[float, float] = (-3.14159, 3.14159)  # rad, spawn heading (eval protocols face +x: (0, 0))
     joint_pos_range: tuple[float, float] = (0.5, 1.5)  # x default ("Robot Domain Randomizations")
 
 

@@ -269,12 +269,13 @@ class LeggedEnv(VecEnv):
         rand = lambda *s: torch.rand(*s, device=self.device, generator=self.rng)  # noqa: E731
         lo, hi = self.cfg.init_state.joint_pos_range
         spread = self.cfg.init_state.spawn_xy_range
+        yaw_lo, yaw_hi = self.cfg.init_state.yaw_range
         joints = self.default_joint_pos * (lo + (hi - lo) * rand(n, self.num_actions))
         joints = torch.max(torch.min(joints, self.soft_joint_limits[:, 1]), self.soft_joint_limits[:, 0])
         spawn = torch.cat([
             self.origins[:, :2] + (2.0 * rand(n, 2) - 1.0) * spread,
             self.origins[:, 2:3] + self.cfg.init_state.base_height,
-            yaw_quat((2.0 * rand(n) - 1.0) * math.pi),
+            yaw_quat(yaw_lo + (yaw_hi - yaw_lo) * rand(n)),
             joints,
         ], dim=1)
         sim = self.sim

@@ -55,7 +55,7 @@ def protocol_env_cfg(task: str, terrain: TerrainCfg, steps: int, drop_step: int 
         "terrain.curriculum": True, "terrain.max_init_level": 0,  # every robot starts in row 0 and stays there
         "commands.lin_vel_x": (COMMAND_X, COMMAND_X), "commands.lin_vel_y": (0.0, 0.0),
         "commands.heading_command": True, "commands.heading": (0.0, 0.0),
-        "randomization.push_vel_xy": 0.0,
+        "randomization.push_vel_xy": 0.0, "init_state.yaw_range": (0.0, 0.0),  # every robot faces +x
         "termination.max_roll": NEVER_TILT, "termination.max_pitch": NEVER_TILT, "termination.base_contact": False,
         "termination.episode_length_s": (steps + 1) * dt + 1.0,
     }
@@ -71,22 +71,7 @@ def make_protocol_env(task: str, num_envs: int, device: str, terrain: TerrainCfg
     import envs
 
     cfg = protocol_env_cfg(task, terrain, steps, drop_step, stage, overrides)
-    env = envs.make_env(task, num_envs=num_envs, device=device, cfg=cfg)
-    face_forward(env)
-    return env
-
-
-def face_forward(env) -> None:
-    """Turn every spawned robot to yaw 0 (+x) in place and recompute the observations.
-
-    The env spawns at a uniform random yaw and has no config for it; this writes the simulator state and uses the
-    env's own state refresh and observation builder (a yaw range in InitStateCfg would replace this function)."""
-    quat = env.sim.qpos[:, 3:7]
-    quat.zero_()
-    quat[:, 0] = 1.0
-    env.sim.forward()
-    env._refresh_state()
-    env.obs = env._compute_observations()
+    return envs.make_env(task, num_envs=num_envs, device=device, cfg=cfg)
 
 
 @dataclass
