@@ -44,6 +44,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--log-dir", default="logs", help="root of the run directories")
     p.add_argument("--resume", action="store_true", help="continue a run: iterations, weights, optimizers, VAE")
     p.add_argument("--checkpoint", default=None, help="with --resume: a model_<k>.pt path or an iteration k")
+    p.add_argument("--init-weights", default=None, metavar="PATH",
+                   help="stage 1, new run: start the networks and VAE from a (weights-only) stage-1 file, "
+                        "e.g. resources/policies/go2_mbc/stage1.pt")
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
                    help="env config override, e.g. --set terrain.num_rows=2 (repeatable)")
     p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
@@ -133,6 +136,12 @@ def run_stage1(args: argparse.Namespace, cfg) -> Path:
     if checkpoint is not None:
         runner.load(str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
+    elif args.init_weights:
+        # weights (e.g. the shipped fp16 file) without optimizer states; the iteration count, and with it the ROA
+        # ramp and the history-encoder cadence, carries on from the file's
+        weights = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
+        runner.load(args.init_weights, load_cfg=weights)
+        say(f"[train] networks from {args.init_weights} (iteration {runner.current_learning_iteration}), fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
@@ -183,6 +192,12 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     if checkpoint is not None:
         runner.load(str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
+    elif args.init_weights:
+        # weights (e.g. the shipped fp16 file) without optimizer states; the iteration count, and with it the ROA
+        # ramp and the history-encoder cadence, carries on from the file's
+        weights = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
+        runner.load(args.init_weights, load_cfg=weights)
+        say(f"[train] networks from {args.init_weights} (iteration {runner.current_learning_iteration}), fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)

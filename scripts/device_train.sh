@@ -5,10 +5,12 @@
 # files 2 folders deep, 16 MB each, 8 files): each stage's newest checkpoint when it fits, its shipped
 # weights (scripts/ship_policy.py) and manifest.json, TensorBoard events and the console logs.
 #   S1=280 S2=150 bash scripts/device_train.sh
+#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=540 bash scripts/device_train.sh   # continue the shipped one
 set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}
 OUT=${OUT:-out}; mkdir -p "$OUT" "$LOG"
 resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
+[ -n "${INIT_WEIGHTS:-}" ] && [ "${RESUME:-0}" != 1 ] && resume=(--init-weights "$INIT_WEIGHTS")  # e.g. the shipped stage1.pt
 if [ "$S1" -gt 0 ]; then
   timeout "$S1" python train.py --task go2_mbc --stage 1 --num-envs "$N" --device cuda --max-iterations 100000 \
     --log-dir "$LOG" --train-set runner.save_interval="$SAVE" "${resume[@]}" > "$OUT/train_stage1.log" 2>&1

@@ -25,3 +25,23 @@ def test_shipped_stage1_loads_and_matches_its_manifest():
 
     actions = agent.actor(TensorDict(obs, batch_size=[3]))
     assert actions.shape == (3, 12) and torch.isfinite(actions).all()
+
+
+def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):
+    import subprocess
+    import sys
+
+    tiny = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=4", "--set", "terrain.tile_size=4.0",
+            "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
+    shipped = DEST / json.loads((DEST / "manifest.json").read_text())["stage1"]["file"]
+    cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", "1", "--num-envs", "4", "--device", "cpu",
+           "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    start = torch.load(shipped, map_location="cpu", weights_only=False)
+    (ckpt,) = sorted(tmp_path.glob("go2_mbc/*/model_*.pt"))
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert state["iter"] == start["iter"] + 1  # the iteration count (ROA ramp, cadence) carries on
+    # iteration 160 is a history-encoder iteration: PPO leaves the backbone as shipped
+    key = next(k for k in start["actor_state_dict"] if k.startswith("mlp.") and k.endswith("weight"))
+    torch.testing.assert_close(state["actor_state_dict"][key], start["actor_state_dict"][key].float())
