@@ -54,7 +54,10 @@ class PpoCfg:
     learning_rate: float = 1e-3  # (ours) start of the adaptive rate, rsl-rl's default
     max_grad_norm: float = 1.0  # (ours) rsl-rl's default
     use_clipped_value_loss: bool = True  # (ours) rsl-rl's default
-    action_penalty_coef: float = 0.1  # stage-1 table: Action Penalty Coefficient, on mean_i sum_j mu_ij^2
+    action_penalty_coef: float = 0.1  # stage-1 table: Action Penalty Coefficient
+    # (ours) on mean_i mean_j mu_ij^2: with "sum" (the P form) the first GPU run's mean actions shrank to 0.024 rad
+    # offsets and the robots stood still (DESIGN.md, "The blind action penalty")
+    action_penalty_reduction: str = "mean"
 
 
 @dataclass

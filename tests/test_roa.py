@@ -88,7 +88,10 @@ def test_estimator_loss_and_action_penalty_by_hand():
     v_true = torch.tensor([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     assert estimator_loss(v_hat, v_true).item() == pytest.approx((1 + 4 + 9 + 1) / 6)
     mu = torch.tensor([[1.0, 2.0], [3.0, 0.0]])
-    assert action_penalty(mu).item() == pytest.approx((5 + 9) / 2)  # mean_i sum_j mu_ij^2
+    assert action_penalty(mu, "sum").item() == pytest.approx((5 + 9) / 2)  # mean_i sum_j mu_ij^2
+    assert action_penalty(mu).item() == pytest.approx((5 / 2 + 9 / 2) / 2)  # default: mean_i mean_j mu_ij^2
+    with pytest.raises(ValueError, match="mean' or 'sum"):
+        action_penalty(mu, "max")
 
 
 def test_linear_ramp():
@@ -123,7 +126,7 @@ def test_ppo_loss_is_the_documented_sum():
         mu = alg.actor(batch.observations)
         z_priv = alg.actor.priv_latent(batch.observations)
         z_hist = alg.actor.history_latent(batch.observations)
-    assert losses["action_penalty"].item() == pytest.approx(mu.pow(2).sum(-1).mean().item(), rel=1e-5)
+    assert losses["action_penalty"].item() == pytest.approx(mu.pow(2).mean(-1).mean().item(), rel=1e-5)
     assert losses["roa_reg"].item() == pytest.approx((z_priv - z_hist).norm(dim=-1).mean().item(), rel=1e-5)
 
 

@@ -44,9 +44,12 @@ def estimator_loss(v_hat: torch.Tensor, v_true: torch.Tensor) -> torch.Tensor:
     return (v_hat - v_true).pow(2).mean()
 
 
-def action_penalty(mean_actions: torch.Tensor) -> torch.Tensor:
-    """The paper's P form without the indicator: mean_i sum_j mu_ij^2."""
-    return mean_actions.pow(2).sum(dim=-1).mean()
+def action_penalty(mean_actions: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """The stage-1 action penalty: mean_i mean_j mu_ij^2 ("mean") or the paper's P form mean_i sum_j mu_ij^2 ("sum")."""
+    if reduction not in ("mean", "sum"):
+        raise ValueError(f"action_penalty_reduction must be 'mean' or 'sum', got {reduction!r}")
+    per_sample = mean_actions.pow(2).mean(dim=-1) if reduction == "mean" else mean_actions.pow(2).sum(dim=-1)
+    return per_sample.mean()
 
 
 def linear_ramp(it: int, start_it: int, num_its: int, start_value: float, end_value: float) -> float:
@@ -108,6 +111,7 @@ class RoaPPO(PPO):
         critic: MLPModel,
         storage: RolloutStorage,
         action_penalty_coef: float = 0.1,
+        action_penalty_reduction: str = "mean",
         history_encoder_interval: int = 20,
         roa_reg_coef_start: float = 0.0,
         roa_reg_coef_end: float = 0.1,
@@ -137,6 +141,7 @@ class RoaPPO(PPO):
                                                           lr=history_encoder_learning_rate)
         self.estimator_optimizer = torch.optim.Adam(actor.estimator.parameters(), lr=estimator_learning_rate)
         self.action_penalty_coef = action_penalty_coef
+        self.action_penalty_reduction = action_penalty_reduction
         self.history_encoder_interval = history_encoder_interval
         self.roa_reg_schedule = (roa_reg_ramp_start, roa_reg_ramp_iterations, roa_reg_coef_start, roa_reg_coef_end)
         self.begin_iteration(0)
@@ -184,7 +189,7 @@ class RoaPPO(PPO):
         with torch.no_grad():
             z_hist = self.actor.history_latent(obs)
         roa = roa_regularizer(self.actor.priv_latent(obs), z_hist)
-        penalty = action_penalty(mean_actions)
+        penalty = action_penalty(mean_actions, self.action_penalty_reduction)
         total = (surrogate + self.value_loss_coef * value - self.entropy_coef * entropy
                  + self.roa_reg_coef * roa + self.action_penalty_coef * penalty)
         return {"total": total, "surrogate": surrogate, "value": value, "entropy": entropy, "roa_reg": roa,
