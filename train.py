@@ -177,6 +177,9 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
         adopt_architecture(train_dict, load_checkpoint(checkpoint, map_location="cpu"))
         log_dir = checkpoint.parent
     else:
+        if args.init_weights:
+            raise SystemExit("[train] --init-weights is for stage 1; stage 2 starts from --stage1-checkpoint PATH "
+                             "(a shipped resources/policies/go2_mbc/stage1.pt works too)")
         if needs_stage1(train_dict):  # found before the env is built, so a missing one fails fast
             try:
                 stage1 = resolve_stage1_checkpoint(args.log_dir, cfg.stage1_experiment_name, args.stage1_checkpoint)
@@ -192,12 +195,6 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     if checkpoint is not None:
         runner.load(str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
-    elif args.init_weights:
-        # weights (e.g. the shipped fp16 file) without optimizer states; the iteration count, and with it the ROA
-        # ramp and the history-encoder cadence, carries on from the file's
-        weights = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
-        runner.load(args.init_weights, load_cfg=weights)
-        say(f"[train] networks from {args.init_weights} (iteration {runner.current_learning_iteration}), fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
