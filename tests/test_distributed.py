@@ -120,10 +120,7 @@ def torchrun(tmp_path: Path, name: str, *train_args: str) -> tuple[list[list[dic
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    if not dist.is_gloo_available():
-        pytest.skip("torch without gloo")
-    if not (REPO / "envs" / "legged_env.py").exists():
-        pytest.skip("needs the Go2 env")
+    assert dist.is_gloo_available(), "the CPU multi-GPU tests need torch's gloo backend"
     tmp_path = tmp_path_factory.mktemp("distributed")
     stage1, out1 = torchrun(tmp_path, "stage1", "--stage", "1")
     (stage1_run,) = (tmp_path / "logs" / "go2_mbc").iterdir()
@@ -238,8 +235,7 @@ def _collectives(rank: int, store: str) -> None:
 
 
 def test_collectives_on_two_gloo_processes(tmp_path):
-    if not dist.is_gloo_available():
-        pytest.skip("torch without gloo")
+    assert dist.is_gloo_available(), "the CPU multi-GPU tests need torch's gloo backend"
     mp.spawn(_collectives, args=(str(tmp_path / "store"),), nprocs=WORLD_SIZE, join=True)
 
 

@@ -148,8 +148,7 @@ def test_the_shipped_policy_loads_as_a_controller_and_exports(tmp_path):
     from mbc_rl.controller import shipped_policy
 
     path = shipped_policy()
-    if path is None:
-        pytest.skip("no policy shipped under resources/policies/go2_mbc")
+    assert path is not None, "a policy is shipped under resources/policies/go2_mbc (manifest.json)"
     controller = load_controller(path)  # float16 weights, cast back by load_state_dict
     assert all(p.dtype == torch.float32 for p in controller.deploy.parameters())
     assert_files_match_eager(controller, tmp_path)
