@@ -429,7 +429,6 @@ TINY_TERRAIN = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=7", "-
                 "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
 
 
-@pytest.mark.skipif(not (REPO / "envs" / "legged_env.py").exists(), reason="needs the Go2 env")
 def test_train_py_stage1_then_stage2_then_resume_on_the_real_env(tmp_path):
     def train(*extra: str) -> subprocess.CompletedProcess:
         cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--num-envs", "8", "--device", "cpu", "--log-dir",

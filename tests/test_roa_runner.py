@@ -222,7 +222,6 @@ def test_exported_policy_file_equals_eager(trained_run, tmp_path):
 
 
 # --- train.py on the real env (runs in CI: `make test`) --------------------------------------------------------
-@pytest.mark.skipif(not (REPO / "envs" / "legged_env.py").exists(), reason="needs the Go2 env")
 def test_train_py_stage1_on_the_real_env(tmp_path):
     base = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", "1", "--num-envs", "8", "--device", "cpu",
             "--log-dir", str(tmp_path)]
