@@ -236,18 +236,13 @@ class MultiAgentRunner(RoaRunner):
         return obs
 
     # --- training loop --------------------------------------------------------------------------------------------
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        self._check_ready()
-        if init_at_random_ep_len:
-            self.env.episode_length_buf = torch.randint_like(
-                self.env.episode_length_buf, high=int(self.env.max_episode_length)
-            )
-        obs = self.env.get_observations().to(self.device)
+    def train_mode(self) -> None:
         self.alg.train_mode()
         self.percep_alg.train_mode()
-        if self.is_distributed:
-            self.broadcast_parameters()
-        self.logger.init_logging_writer()
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        self._check_ready()
+        obs = self._start_learning(init_at_random_ep_len)
         start_it = self.current_learning_iteration
         total_it = start_it + num_learning_iterations
         for it in range(start_it, total_it):

@@ -181,16 +181,23 @@ class RoaRunner(OnPolicyRunner):
         self.alg.broadcast_parameters()
         broadcast_module(self.vae)
 
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    def _start_learning(self, init_at_random_ep_len: bool) -> TensorDict:
+        """What every learn() does first: random episode phases, train mode, rank-0 weights, the log writer."""
         if init_at_random_ep_len:
             self.env.episode_length_buf = torch.randint_like(
                 self.env.episode_length_buf, high=int(self.env.max_episode_length)
             )
-        obs = self.env.get_observations().to(self.device)
-        self.alg.train_mode()
+        self.train_mode()
         if self.is_distributed:
             self.broadcast_parameters()
         self.logger.init_logging_writer()
+        return self.env.get_observations().to(self.device)
+
+    def train_mode(self) -> None:
+        self.alg.train_mode()
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        obs = self._start_learning(init_at_random_ep_len)
         start_it = self.current_learning_iteration
         total_it = start_it + num_learning_iterations
         for it in range(start_it, total_it):
