@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 from mbc_rl.render import choose_gl_backend
@@ -26,7 +25,7 @@ import torch  # noqa: E402
 
 from configs.overrides import parse_set_args  # noqa: E402
 from mbc_rl import metrics  # noqa: E402
-from mbc_rl.controller import find_checkpoint, load_controller, random_controller  # noqa: E402
+from mbc_rl.controller import add_controller_args, controller_from_args  # noqa: E402
 from mbc_rl.rollout import make_protocol_env, play_terrain, rollout  # noqa: E402
 
 TERRAINS = ("stairs", "stairs_down", "discrete", "gap", "pit", "pillars", "mixed", "flat")
@@ -45,11 +44,7 @@ def parse_time(text: str, dt: float = POLICY_DT) -> int:
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--task", default="go2_mbc")
-    source = p.add_mutually_exclusive_group()
-    source.add_argument("--checkpoint", default=None, help="a stage-2 (or stage-1: blind only) model_<k>.pt")
-    source.add_argument("--run", default=None, help="newest checkpoint of this run name under --log-dir")
-    source.add_argument("--random-init", action="store_true", help="a freshly initialised controller (no training)")
-    p.add_argument("--log-dir", default="logs")
+    add_controller_args(p)
     p.add_argument("--drop-heightmap-at", type=parse_time, default=None, metavar="TIME",
                    help="'5s' or a step count; default: perception stays on")
     p.add_argument("--terrain", default="stairs", choices=TERRAINS)
@@ -170,17 +165,7 @@ def make_video(env, traj, args, out: Path) -> str:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
-    if torch.device(args.device).type == "cpu":
-        torch.set_num_threads(1)  # torch's threads contend with Warp's CPU kernels: 1 thread is ~2.5x faster here
-    if args.random_init:
-        controller = random_controller(device=args.device, task=args.task, seed=args.seed)
-    else:
-        try:
-            controller = load_controller(find_checkpoint(args.checkpoint, args.run, args.log_dir), args.device,
-                                         args.task)
-        except FileNotFoundError as error:
-            print(f"[play] {error}", file=sys.stderr)
-            raise SystemExit(2) from None
+    controller = controller_from_args(args, "play")
     drop = args.drop_heightmap_at
     env = make_protocol_env(args.task, args.num_envs, args.device, play_terrain(args.terrain), args.duration,
                             drop_step=drop, overrides={"seed": args.seed, **parse_set_args(args.env_set)})

@@ -256,3 +256,25 @@ def shipped_policy(directory: Path | None = None) -> Path | None:
         if stage in entries and (directory / entries[stage]["file"]).is_file():
             return directory / entries[stage]["file"]
     return None
+
+
+# --- the command line shared by play.py and mbc_rl.eval -------------------------------------------------------------
+def add_controller_args(parser) -> None:
+    """--checkpoint | --run | --random-init, and --log-dir: where the controller comes from."""
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--checkpoint", default=None, help="a stage-2 (or stage-1: blind only) model_<k>.pt")
+    source.add_argument("--run", default=None, help="newest checkpoint of this run name under --log-dir")
+    source.add_argument("--random-init", action="store_true", help="a freshly initialised controller (no training)")
+    parser.add_argument("--log-dir", default="logs")
+
+
+def controller_from_args(args, tag: str) -> MbcController:
+    """The controller the arguments name (default: the shipped policy); a clear exit when there is none."""
+    if torch.device(args.device).type == "cpu":
+        torch.set_num_threads(1)  # torch's threads contend with Warp's CPU kernels: 1 thread is ~2.5x faster here
+    if args.random_init:
+        return random_controller(device=args.device, task=args.task, seed=args.seed)
+    try:
+        return load_controller(find_checkpoint(args.checkpoint, args.run, args.log_dir), args.device, args.task)
+    except FileNotFoundError as error:
+        raise SystemExit(f"[{tag}] {error}") from None

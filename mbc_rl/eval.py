@@ -29,7 +29,7 @@ import torch
 from configs import terrain as layouts
 from configs.overrides import parse_set_args
 from mbc_rl import metrics
-from mbc_rl.controller import MbcController, find_checkpoint, load_controller, random_controller
+from mbc_rl.controller import MbcController, add_controller_args, controller_from_args
 from mbc_rl.rollout import COMMAND_X, make_protocol_env, rollout
 
 CLEARANCE = 0.4  # m past an obstacle's far edge: Go2's hips sit 0.19 m from the base centre, so all feet are across
@@ -180,11 +180,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--protocol", required=True, choices=("tough", "perception-failure"))
     p.add_argument("--task", default="go2_mbc")
-    source = p.add_mutually_exclusive_group()
-    source.add_argument("--checkpoint", default=None, help="a stage-2 (or stage-1) model_<k>.pt")
-    source.add_argument("--run", default=None, help="newest checkpoint of this run name under --log-dir")
-    source.add_argument("--random-init", action="store_true", help="an untrained controller (for smoke tests)")
-    p.add_argument("--log-dir", default="logs")
+    add_controller_args(p)
     p.add_argument("--device", default="cpu")
     p.add_argument("--num-envs", type=int, default=1048, help="perception-failure robots per layout")
     p.add_argument("--trials", type=int, default=4, help="tough: trials per setting")
@@ -200,16 +196,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
-    if torch.device(args.device).type == "cpu":
-        torch.set_num_threads(1)  # torch's threads contend with Warp's CPU kernels: 1 thread is ~2.5x faster here
-    if args.random_init:
-        controller = random_controller(device=args.device, task=args.task)
-    else:
-        try:
-            controller = load_controller(find_checkpoint(args.checkpoint, args.run, args.log_dir), args.device,
-                                         args.task)
-        except FileNotFoundError as error:
-            raise SystemExit(f"[eval] {error}") from None
+    controller = controller_from_args(args, "eval")
     setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **parse_set_args(args.env_set)})
     print(f"[eval] {args.protocol} with {controller.source} on {args.device}", flush=True)
     start = time.time()
