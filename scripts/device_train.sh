@@ -24,6 +24,7 @@ commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
 stage=0
 for exp in go2_mbc go2_mbc_stage2; do
   stage=$((stage + 1))
+  secs=S$stage; [ "${!secs}" -gt 0 ] || continue  # package only what this call trained (8 files come back)
   run=$(ls -d "$LOG/$exp"/*/ 2>/dev/null | sort | tail -1)
   [ -n "$run" ] || continue
   ckpt=$(ls -t "$run"/model_*.pt 2>/dev/null | head -1)
