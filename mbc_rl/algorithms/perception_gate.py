@@ -83,7 +83,7 @@ class GateStatistics:
         groups = torch.zeros_like(gate, dtype=torch.long) if groups is None else groups.long()
         values = torch.stack([gate, errors, gate * mean_actions.pow(2).sum(dim=-1)], dim=1).float()
         self.sums.index_add_(0, groups, values)
-        self.counts += torch.bincount(groups, minlength=self.num_groups).float()
+        self.counts.index_add_(0, groups, torch.ones_like(gate, dtype=self.counts.dtype))  # bincount would sync
 
     def summary(self, group_names: tuple[str, ...] | list[str] | None = None) -> dict[str, float]:
         """{'rate', 'recon_error', 'P'} over all samples, plus '<quantity>/<group>' and 'share/<group>' per seen
