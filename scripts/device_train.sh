@@ -30,7 +30,8 @@ for exp in go2_mbc go2_mbc_stage2; do
   ckpt=$(ls -t "$run"/model_*.pt 2>/dev/null | head -1)
   [ -n "$ckpt" ] || continue
   # the full checkpoint (optimizers: resumable) when it fits the 16 MB return limit; shipped weights always
-  [ "$(stat -c %s "$ckpt")" -lt 16000000 ] && cp "$ckpt" "$OUT/$exp.pt"
+  # (stage 1's is left out when stage 2 ran from it here: 9 files would not come back; stage1.pt still does)
+  [ "$(stat -c %s "$ckpt")" -lt 16000000 ] && { [ "$stage" = 2 ] || [ "$S2" -eq 0 ]; } && cp "$ckpt" "$OUT/$exp.pt"
   python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" \
     && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
   tar czf "$OUT/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
