@@ -97,6 +97,8 @@ class RunnerCfg:
     experiment_name: str = "go2_mbc"
     logger: str = "tensorboard"
     check_for_nan: bool = False  # (ours) 8 host syncs per step; the env already resets non-finite worlds
+    tf32_matmul: bool = True  # (ours) TF32 tensor cores for fp32 matmuls on CUDA: the update is 0.59 of a stage-2
+    #                           iteration (DESIGN.md, "Benchmarks"); PPO tolerates TF32's ~1e-3 relative error
     actor_obs: list[str] = field(default_factory=lambda: ["proprio", "proprio_history", "privileged", "a_percep"])
     critic_obs: list[str] = field(  # the paper's s_critic = [o_t, v_t, e_t, h_t, a_percep, a_blind]
         default_factory=lambda: ["proprio", "privileged", "heightmap", "a_percep", "a_blind"])
@@ -126,6 +128,7 @@ class BlindAgentCfg:
             "save_interval": r.save_interval,
             "logger": r.logger,
             "check_for_nan": r.check_for_nan,
+            "tf32_matmul": r.tf32_matmul,
             "obs_groups": {"actor": list(r.actor_obs), "critic": list(r.critic_obs)},
             "algorithm": {
                 "class_name": "mbc_rl.algorithms.roa_ppo:RoaPPO",
@@ -205,7 +208,8 @@ class PerceptivePolicyCfg:
     class_name: str = "mbc_rl.modules.perceptive_actor:PerceptiveActor"
     hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])  # "Network Architecture": Actor (Percep.)
     activation: str = "elu"  # (ours)
-    init_std: float = 0.5  # (ours) below rsl-rl's 1.0: its noise lands on top of a pretrained gait
+    init_std: float = 0.25  # (ours) its noise lands on top of a pretrained gait: 0.5 made 4 in 5 stage-2 episodes
+    #                         end in a fall, against 1 in 5 in stage 1 (DESIGN.md, "Perceptive exploration noise")
     obs_normalization: bool = False  # (ours) the env already scales every observation
     zero_init_output: bool = True  # (ours) a_percep = 0 at the start: the sum begins as the pretrained blind agent
 

@@ -20,7 +20,7 @@ if [ "$S2" -gt 0 ]; then
     --log-dir "$LOG" --train-set runner.save_interval="$SAVE" > "$OUT/train_stage2.log" 2>&1
 fi
 card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
-commit=$(git rev-parse --short HEAD 2>/dev/null || echo unknown)
+commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag: pass GIT_COMMIT
 stage=0
 for exp in go2_mbc go2_mbc_stage2; do
   stage=$((stage + 1))

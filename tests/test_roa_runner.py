@@ -238,3 +238,21 @@ def test_train_py_stage1_on_the_real_env(tmp_path):
     assert resumed.returncode == 0, resumed.stdout[-3000:] + resumed.stderr[-3000:]
     assert "resumed" in resumed.stdout and "[it 3/3]" in resumed.stdout
     assert ckpt.load_checkpoint(run_dir / "model_3.pt")["iter"] == 3
+
+
+def test_the_runner_turns_tf32_matmuls_on_only_when_the_config_asks():
+    matmul = torch.backends.cuda.matmul
+    before = matmul.allow_tf32
+    try:
+        matmul.allow_tf32 = False
+        assert stage1_blind().to_rsl_rl_dict()["tf32_matmul"] is True  # the training default
+        make_runner(None)
+        assert matmul.allow_tf32 is True
+        matmul.allow_tf32 = False
+        cfg = stage1_blind()
+        cfg.runner.tf32_matmul = False
+        with contextlib.redirect_stdout(io.StringIO()):
+            RoaRunner(FakeLeggedEnv(num_envs=8), cfg.to_rsl_rl_dict("test"), device="cpu")
+        assert matmul.allow_tf32 is False
+    finally:
+        matmul.allow_tf32 = before

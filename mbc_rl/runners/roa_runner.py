@@ -153,6 +153,8 @@ class RoaRunner(OnPolicyRunner):
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
         env = env if isinstance(env, AgentActionObs) else AgentActionObs(env)
+        if train_cfg.get("tf32_matmul", False):  # process-wide, as torch offers it; a no-op on CPU
+            torch.backends.cuda.matmul.allow_tf32 = True
         super().__init__(env, train_cfg, log_dir, device)
         if not isinstance(self.alg, RoaPPO):
             raise TypeError(f"RoaRunner needs algorithm.class_name to be a RoaPPO, got {type(self.alg).__name__}")
