@@ -266,7 +266,7 @@ def test_refresh_at_10hz_and_hold(plane_sampler, stagger):
         steps = torch.nonzero(refresh[:, e]).flatten().tolist()
         assert steps[0] == 0
         assert all(b - a == 5 for a, b in zip(steps[1:], steps[2:]))
-        assert 1 <= steps[1] <= 5
+        assert steps[1] in range(1, 6)  # the first refresh after the spawn comes within one period
     phases = {torch.nonzero(refresh[1:, e]).flatten()[0].item() for e in range(64)}
     assert (len(phases) > 1) == stagger
     assert refresh.float().mean().item() == pytest.approx(1 / 5, abs=0.05)

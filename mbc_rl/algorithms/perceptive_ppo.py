@@ -15,7 +15,7 @@ import torch
 import torch.nn as nn
 
 from mbc_rl.algorithms.perception_gate import gated_action_penalty
-from mbc_rl.algorithms.roa_ppo import ppo_terms
+from mbc_rl.algorithms.roa_ppo import ppo_terms, run_update
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
@@ -56,9 +56,7 @@ class PerceptivePPO(PPO):
                 "action_penalty": penalty, "gate_rate": gate.float().mean()}
 
     def update(self) -> dict[str, float]:
-        sums: dict[str, torch.Tensor] = {}
-        num_updates = 0
-        for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+        def step(batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
             losses = self.ppo_losses(batch)
             self.optimizer.zero_grad()
             losses.pop("total").backward()
@@ -67,11 +65,6 @@ class PerceptivePPO(PPO):
             nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
             nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
             self.optimizer.step()
-            for key, value in losses.items():
-                sums[key] = sums.get(key, 0.0) + value.detach()
-            num_updates += 1
-        obs = self.storage.observations.flatten(0, 1)
-        self.actor.update_normalization(obs)
-        self.critic.update_normalization(obs)
-        self.storage.clear()
-        return {key: (value / num_updates).item() for key, value in sums.items()}
+            return losses
+
+        return run_update(self, step)

@@ -17,6 +17,7 @@ and a KL-adaptive rate is rank 0's, from the KL averaged over the ranks (rsl-rl 
 from __future__ import annotations
 
 from itertools import chain
+from typing import Callable
 
 import torch
 import torch.nn as nn
@@ -99,6 +100,23 @@ def adapt_learning_rate(alg: PPO, old_params: tuple[torch.Tensor, ...], new_para
         group["lr"] = alg.learning_rate
 
 
+def run_update(alg: PPO, step: Callable[[RolloutStorage.Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
+    """rsl-rl PPO's update frame for both stages' agents: `step` on every minibatch of every epoch, then the
+    observation normalizers on the rollout and a cleared storage; returns each loss averaged over the minibatches
+    (one host read per loss, at the end)."""
+    sums: dict[str, torch.Tensor] = {}
+    num_updates = 0
+    for batch in alg.storage.mini_batch_generator(alg.num_mini_batches, alg.num_learning_epochs):
+        for key, value in step(batch).items():
+            sums[key] = sums.get(key, 0.0) + value.detach()
+        num_updates += 1
+    obs = alg.storage.observations.flatten(0, 1)
+    alg.actor.update_normalization(obs)
+    alg.critic.update_normalization(obs)
+    alg.storage.clear()
+    return {key: (value / num_updates).item() for key, value in sums.items()}
+
+
 class RoaPPO(PPO):
     """PPO whose actor is a `RoaActor`; adds the ROA regularizer, history-encoder and estimator updates."""
 
@@ -166,19 +184,12 @@ class RoaPPO(PPO):
 
     # --- update ------------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
-        sums: dict[str, torch.Tensor] = {}
-        num_updates = 0
-        for batch in self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs):
+        def step(batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
             losses = self._history_encoder_step(batch) if self.history_iteration else self._ppo_step(batch)
             losses["estimator"] = self._estimator_step(batch)
-            for key, value in losses.items():
-                sums[key] = sums.get(key, 0.0) + value
-            num_updates += 1
-        obs = self.storage.observations.flatten(0, 1)
-        self.actor.update_normalization(obs)
-        self.critic.update_normalization(obs)
-        self.storage.clear()
-        return {key: (value / num_updates).item() for key, value in sums.items()}
+            return losses
+
+        return run_update(self, step)
 
     def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """Every term of the PPO-iteration loss on one minibatch, with `total` (adapts the KL learning rate)."""
