@@ -287,6 +287,7 @@ class TerrainCurriculum:
         self.levels = self._randint(top + 1, num_envs)
         # types spread evenly over the envs (legged_gym)
         self.cols = torch.div(torch.arange(num_envs, device=self.device) * self.num_cols, num_envs, rounding_mode="floor")
+        self.moves = torch.zeros(3, device=self.device)  # episodes ended, promoted, demoted since `take_move_shares`
 
     def _randint(self, high: int, n: int) -> torch.Tensor:
         return torch.randint(0, high, (n,), device=self.device, generator=self.generator)
@@ -318,7 +319,16 @@ class TerrainCurriculum:
             levels = self.levels + up.long() - down.long()
             levels = torch.where(levels >= self.num_rows, self._randint(self.num_rows, self.num_envs), levels.clamp(min=0))
             self.levels = torch.where(mask, levels, self.levels)
+            self.moves += torch.stack([mask.sum(), (up & mask).sum(), (down & mask).sum()]).float()
         return self.origins(self.levels, self.cols)
+
+    def take_move_shares(self) -> dict[str, torch.Tensor]:
+        """Shares of the episodes ended since the last call that were promoted / demoted (device scalars); resets
+        the counts. A falling mean level with few promotions says the robots walk too little, not too badly."""
+        ended, promoted, demoted = self.moves.unbind()
+        shares = {"promoted_share": promoted / ended.clamp(min=1.0), "demoted_share": demoted / ended.clamp(min=1.0)}
+        self.moves = torch.zeros_like(self.moves)
+        return shares
 
     def mean_level(self) -> torch.Tensor:
         return self.levels.float().mean()

@@ -286,6 +286,10 @@ def test_curriculum_moves_up_down_and_wraps(curriculum):
     assert cur.levels[5] == 0
     assert torch.allclose(origins, cur.origins(cur.levels[ids], cur.cols[ids]))
     assert cur.levels[6:].max() <= 2  # untouched envs keep their rows
+    shares = cur.take_move_shares()  # 6 episodes: 3 promoted (one past the top), 2 demoted (one clamped at 0)
+    assert shares["promoted_share"].item() == pytest.approx(3 / 6)
+    assert shares["demoted_share"].item() == pytest.approx(2 / 6)
+    assert cur.take_move_shares()["promoted_share"].item() == 0.0  # counted once
 
 
 def test_curriculum_past_the_top_is_random(curriculum):
