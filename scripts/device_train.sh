@@ -1,41 +1,66 @@
 #!/usr/bin/env bash
-# One device call of training (shared/gpu/README.md explains the package stash): stage 1 for S1
-# seconds, then stage 2 for S2 seconds from the newest stage-1 checkpoint, at NUM_ENVS envs.
-# Resumes from runs carried in under runs/ (RESUME=1). Writes under $OUT (flat: the device returns
-# files 2 folders deep, 16 MB each, 8 files): each stage's newest checkpoint when it fits, its shipped
-# weights (scripts/ship_policy.py) and manifest.json, TensorBoard events and the console logs.
-#   S1=280 S2=150 bash scripts/device_train.sh
-#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=540 bash scripts/device_train.sh   # continue the shipped one
+# One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
+# seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
+# protocols on the newest stage-2 checkpoint (EVAL=1) and the stage-2 training bench (BENCH=1).
+# Resumes from runs under LOG_DIR (RESUME=1; on a warm machine they are still there). The device returns at most
+# 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
+# checkpoint of the last stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console
+# logs, TensorBoard events, eval and bench JSON/Markdown).
+#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=300 S2=240 GIT_COMMIT=$(git rev-parse --short HEAD) \
+#     bash scripts/device_train.sh                                    # continue the shipped stage 1, then stage 2
+#   S2=0 EVAL=1 BENCH=1 bash scripts/device_train.sh                  # evaluate and bench the newest runs only
+#   DEVICE=cpu NUM_ENVS=16 S1=60 S2=60 EVAL=1 EVAL_ARGS="--num-envs 8 --steps 30 --trials 1 --envs-per-trial 4" \
+#     LOG_DIR=/tmp/runs OUT=/tmp/out bash scripts/device_train.sh     # CPU dry run (~3 min; then git checkout resources/)
+# Shipping writes resources/policies/go2_mbc/ (scripts/ship_policy.py), here as on the device.
 set -u
-S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}
-OUT=${OUT:-out}; mkdir -p "$OUT" "$LOG"
+S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
+OUT=${OUT:-out}; RES="$OUT/results"; mkdir -p "$RES" "$LOG"
 resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
 [ -n "${INIT_WEIGHTS:-}" ] && [ "${RESUME:-0}" != 1 ] && resume=(--init-weights "$INIT_WEIGHTS")  # e.g. the shipped stage1.pt
-if [ "$S1" -gt 0 ]; then
-  timeout "$S1" python train.py --task go2_mbc --stage 1 --num-envs "$N" --device cuda --max-iterations 100000 \
-    --log-dir "$LOG" --train-set runner.save_interval="$SAVE" "${resume[@]}" > "$OUT/train_stage1.log" 2>&1
-fi
-if [ "$S2" -gt 0 ]; then
-  timeout "$S2" python train.py --task go2_mbc --stage 2 --num-envs "$N" --device cuda --max-iterations 100000 \
-    --log-dir "$LOG" --train-set runner.save_interval="$SAVE" > "$OUT/train_stage2.log" 2>&1
-fi
-card=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
-commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag: pass GIT_COMMIT
+train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
+       --train-set runner.save_interval="$SAVE")
+[ "$S1" -gt 0 ] && timeout "$S1" python train.py --stage 1 "${train[@]}" "${resume[@]}" > "$RES/train_stage1.log" 2>&1
+[ "$S2" -gt 0 ] && timeout "$S2" python train.py --stage 2 "${train[@]}" > "$RES/train_stage2.log" 2>&1
+
+card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
+commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
+newest_ckpt() { local run; run=$(ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
+last_trained=""
 stage=0
 for exp in go2_mbc go2_mbc_stage2; do
   stage=$((stage + 1))
-  secs=S$stage; [ "${!secs}" -gt 0 ] || continue  # package only what this call trained (8 files come back)
-  run=$(ls -d "$LOG/$exp"/*/ 2>/dev/null | sort | tail -1)
-  [ -n "$run" ] || continue
-  ckpt=$(ls -t "$run"/model_*.pt 2>/dev/null | head -1)
-  [ -n "$ckpt" ] || continue
-  # the full checkpoint (optimizers: resumable) when it fits the 16 MB return limit; shipped weights always
-  # (stage 1's is left out when stage 2 ran from it here: 9 files would not come back; stage1.pt still does)
-  [ "$(stat -c %s "$ckpt")" -lt 16000000 ] && { [ "$stage" = 2 ] || [ "$S2" -eq 0 ]; } && cp "$ckpt" "$OUT/$exp.pt"
+  secs=S$stage; [ "${!secs}" -gt 0 ] || continue  # package only what this call trained
+  ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] || continue
+  last_trained=$ckpt; last_exp=$exp
   python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" \
     && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
-  tar czf "$OUT/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
+  tar czf "$RES/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$(dirname "$ckpt")")"
 done
+# the full checkpoint (optimizers: resumable) of the last stage trained; over the 16 MB return limit (stage 2 is
+# ~18 MB) in 15 MB parts: `cat <exp>.pt.part_* > model_<k>.pt` puts it back together
+if [ -n "$last_trained" ]; then
+  if [ "$(stat -c %s "$last_trained")" -lt 16000000 ]; then cp "$last_trained" "$OUT/$last_exp.pt"
+  else split -b 15000000 "$last_trained" "$OUT/$last_exp.pt.part_"; fi
+fi
 [ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
-tail -n 3 "$OUT"/train_stage*.log 2>/dev/null
+
+if [ "${EVAL:-0}" = 1 ]; then
+  ckpt=$(newest_ckpt go2_mbc_stage2)
+  if [ -n "$ckpt" ]; then
+    for protocol in perception-failure tough; do
+      python -m mbc_rl.eval --protocol "$protocol" --checkpoint "$ckpt" --device "$DEV" --out "$RES" ${EVAL_ARGS:-} \
+        > "$RES/eval_$protocol.log" 2>&1
+    done
+  else
+    echo "EVAL=1: no stage-2 checkpoint under $LOG/go2_mbc_stage2" | tee "$RES/eval.log"
+  fi
+fi
+if [ "${BENCH:-0}" = 1 ]; then
+  python -m mbc_rl.bench --device "$DEV" --tasks --train-stages 2 --out "$RES/bench_stage2.json" ${BENCH_ARGS:-} \
+    > "$RES/bench_stage2.md" 2> "$RES/bench_stage2.err"
+fi
+tar czf "$OUT/results.tgz" -C "$OUT" results && rm -rf "$RES"
+for log in train_stage1 train_stage2; do  # the last progress line of each stage trained
+  tar xzf "$OUT/results.tgz" -O "results/$log.log" 2>/dev/null | grep '^\[it' | tail -n 1
+done
 ls -la "$OUT"
