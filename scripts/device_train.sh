@@ -2,11 +2,11 @@
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the stage-2 training bench (BENCH=1).
-# Resumes from runs under LOG_DIR (RESUME=1; on a warm machine they are still there). The device returns at most
+# Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
 # checkpoint of the last stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console
 # logs, TensorBoard events, eval and bench JSON/Markdown).
-#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=300 S2=240 GIT_COMMIT=$(git rev-parse --short HEAD) \
+#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=300 S2=240 GIT_COMMIT=<local HEAD, written out> \
 #     bash scripts/device_train.sh                                    # continue the shipped stage 1, then stage 2
 #   S2=0 EVAL=1 BENCH=1 bash scripts/device_train.sh                  # evaluate and bench the newest runs only
 #   DEVICE=cpu NUM_ENVS=16 S1=60 S2=60 EVAL=1 EVAL_ARGS="--num-envs 8 --steps 30 --trials 1 --envs-per-trial 4" \
@@ -20,7 +20,8 @@ resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
 train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
        --train-set runner.save_interval="$SAVE")
 [ "$S1" -gt 0 ] && timeout "$S1" python train.py --stage 1 "${train[@]}" "${resume[@]}" > "$RES/train_stage1.log" 2>&1
-[ "$S2" -gt 0 ] && timeout "$S2" python train.py --stage 2 "${train[@]}" > "$RES/train_stage2.log" 2>&1
+resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
+[ "$S2" -gt 0 ] && timeout "$S2" python train.py --stage 2 "${train[@]}" "${resume2[@]}" > "$RES/train_stage2.log" 2>&1
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
