@@ -282,6 +282,10 @@ def test_each_agents_optimizer_touches_only_its_own_parameters(stage1_path):
     assert blind_opt == ids(blind.actor, blind.critic)
     assert in_optimizer(percep.optimizer) == ids(percep.actor, percep.critic)
     assert not blind_opt & ids(percep.actor, percep.critic, runner.vae)
+    optimizers = (blind.optimizer, blind.history_encoder_optimizer, blind.estimator_optimizer, percep.optimizer,
+                  runner.vae_trainer.optimizer)
+    assert all(group["fused"] for opt in optimizers for group in opt.param_groups)  # one kernel per step
+    assert percep.optimizer.param_groups[0]["lr"] == 1e-4  # rebuilt with the agent's rate
 
     rollout(runner)
     everything = {"blind_actor": blind.actor, "blind_critic": blind.critic, "percep_actor": percep.actor,

@@ -11,11 +11,14 @@ Multi-GPU: gradients averaged over the ranks before each step (rsl-rl's `reduce_
 
 from __future__ import annotations
 
+from itertools import chain
+
 import torch
 import torch.nn as nn
 
 from mbc_rl.algorithms.perception_gate import gated_action_penalty
 from mbc_rl.algorithms.roa_ppo import ppo_terms, run_update
+from mbc_rl.optim import make_optimizer
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
@@ -42,6 +45,8 @@ class PerceptivePPO(PPO):
         if rnd_cfg or symmetry_cfg:
             raise ValueError("PerceptivePPO supports neither RND nor symmetry augmentation")
         super().__init__(actor, critic, storage, multi_gpu_cfg=multi_gpu_cfg, **ppo_kwargs)
+        self.optimizer = make_optimizer(ppo_kwargs.get("optimizer", "adam"), chain(actor.parameters(), critic.parameters()),
+                                        self.learning_rate)  # rsl-rl's parameters, fused (mbc_rl/optim.py)
         self.action_penalty_coef = action_penalty_coef
         self.gate_key = gate_key
 

@@ -22,12 +22,12 @@ from typing import Callable
 import torch
 import torch.nn as nn
 
+from mbc_rl.optim import make_optimizer
 from mbc_rl.distributed import all_reduce_mean, average_gradients, broadcast_float
 from mbc_rl.modules.roa_actor import RoaActor
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
-from rsl_rl.utils import resolve_optimizer
 
 
 def roa_regularizer(z_priv: torch.Tensor, z_hist: torch.Tensor) -> torch.Tensor:
@@ -152,12 +152,10 @@ class RoaPPO(PPO):
         super().__init__(actor, critic, storage, optimizer=optimizer, learning_rate=learning_rate,
                          multi_gpu_cfg=multi_gpu_cfg, **ppo_kwargs)
         # PPO's Adam must not hold the estimator or history encoder: they have their own losses and optimizers
-        self.optimizer = resolve_optimizer(optimizer)(
-            chain(actor.policy_parameters(), critic.parameters()), lr=learning_rate
-        )
-        self.history_encoder_optimizer = torch.optim.Adam(actor.history_encoder.parameters(),
-                                                          lr=history_encoder_learning_rate)
-        self.estimator_optimizer = torch.optim.Adam(actor.estimator.parameters(), lr=estimator_learning_rate)
+        self.optimizer = make_optimizer(optimizer, chain(actor.policy_parameters(), critic.parameters()), learning_rate)
+        self.history_encoder_optimizer = make_optimizer("adam", actor.history_encoder.parameters(),
+                                                        history_encoder_learning_rate)
+        self.estimator_optimizer = make_optimizer("adam", actor.estimator.parameters(), estimator_learning_rate)
         self.action_penalty_coef = action_penalty_coef
         self.action_penalty_reduction = action_penalty_reduction
         self.history_encoder_interval = history_encoder_interval

@@ -16,6 +16,7 @@ import torch
 import torch.nn as nn
 
 from mbc_rl.distributed import all_gather_cat, average_gradients
+from mbc_rl.optim import make_optimizer
 from rsl_rl.modules import MLP
 
 
@@ -103,7 +104,7 @@ class HeightmapVAETrainer:
         self.holdout_samples_per_iteration = holdout_samples_per_iteration
         self.tau_paper = tau_paper
         self.world_size = multi_gpu_cfg["world_size"] if multi_gpu_cfg is not None else 1
-        self.optimizer = torch.optim.Adam(vae.parameters(), lr=learning_rate)
+        self.optimizer = make_optimizer("adam", vae.parameters(), learning_rate)
         # A seeded random env subset (not a stride) so held-out envs cover every terrain column however the env
         # assigns envs to columns
         num_holdout = min(max(1, round(holdout_fraction * num_envs)), num_envs - 1)
