@@ -324,7 +324,7 @@ class TerrainCurriculum:
 
     def take_move_shares(self) -> dict[str, torch.Tensor]:
         """Shares of the episodes ended since the last call that were promoted / demoted (device scalars); resets
-        the counts. A falling mean level with few promotions says the robots walk too little, not too badly."""
+        the counts."""
         ended, promoted, demoted = self.moves.unbind()
         shares = {"promoted_share": promoted / ended.clamp(min=1.0), "demoted_share": demoted / ended.clamp(min=1.0)}
         self.moves = torch.zeros_like(self.moves)

@@ -45,8 +45,9 @@ class PerceptivePPO(PPO):
         if rnd_cfg or symmetry_cfg:
             raise ValueError("PerceptivePPO supports neither RND nor symmetry augmentation")
         super().__init__(actor, critic, storage, multi_gpu_cfg=multi_gpu_cfg, **ppo_kwargs)
-        self.optimizer = make_optimizer(ppo_kwargs.get("optimizer", "adam"), chain(actor.parameters(), critic.parameters()),
-                                        self.learning_rate)  # rsl-rl's parameters, fused (mbc_rl/optim.py)
+        # rsl-rl's optimizer over the same parameters, fused (mbc_rl/optim.py)
+        params = chain(actor.parameters(), critic.parameters())
+        self.optimizer = make_optimizer(ppo_kwargs.get("optimizer", "adam"), params, self.learning_rate)
         self.action_penalty_coef = action_penalty_coef
         self.gate_key = gate_key
 

@@ -22,9 +22,9 @@ from typing import Callable
 import torch
 import torch.nn as nn
 
-from mbc_rl.optim import make_optimizer
 from mbc_rl.distributed import all_reduce_mean, average_gradients, broadcast_float
 from mbc_rl.modules.roa_actor import RoaActor
+from mbc_rl.optim import make_optimizer
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
