@@ -21,14 +21,6 @@ DT = 0.02
 T = 1000  # the comparison protocol's 1000 steps
 
 
-@pytest.fixture
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)  # Warp's CPU kernels and torch's thread pool contend on 2 cores
-    yield
-    torch.set_num_threads(previous)
-
-
 def walk(speed: float = 1.0, steps: int = T, n: int = 1) -> torch.Tensor:
     return (torch.arange(steps + 1, dtype=torch.float32) * DT * speed).view(-1, 1).repeat(1, n)
 

@@ -24,14 +24,6 @@ TINY = {"terrain.num_rows": 2, "terrain.num_cols": 2, "terrain.border_size": 2.0
 TINY_ARGS = [a for k, v in TINY.items() for a in ("--set", f"{k}={v}")]
 
 
-@pytest.fixture
-def one_thread():
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)  # Warp's CPU kernels and torch's thread pool contend on 2 cores
-    yield
-    torch.set_num_threads(previous)
-
-
 def import_play():
     sys.path.insert(0, str(REPO))
     import play
