@@ -210,6 +210,8 @@ class PerceptivePolicyCfg:
     activation: str = "elu"  # (ours)
     init_std: float = 0.25  # (ours) its noise lands on top of a pretrained gait: 0.5 made 4 in 5 stage-2 episodes
     #                         end in a fall, against 1 in 5 in stage 1 (DESIGN.md, "Perceptive exploration noise")
+    max_std: float = 0.25  # (ours) noise cap = init_std: with the entropy bonus alone it grew 0.25 -> 0.54 in 530
+    #                        iterations and the reward fell with it (DESIGN.md, "Perceptive exploration noise")
     obs_normalization: bool = False  # (ours) the env already scales every observation
     zero_init_output: bool = True  # (ours) a_percep = 0 at the start: the sum begins as the pretrained blind agent
 
@@ -282,7 +284,8 @@ class Stage2Cfg:
                 "hidden_dims": list(p.hidden_dims),
                 "activation": p.activation,
                 "obs_normalization": p.obs_normalization,
-                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p.init_std},
+                "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": p.init_std,
+                                     "std_range": [0.0, p.max_std]},  # rsl-rl clamps the std into this range
                 "zero_init_output": p.zero_init_output,
             },
             "critic": dataclasses.asdict(self.percep_critic),

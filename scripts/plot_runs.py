@@ -17,6 +17,9 @@ PANELS = [
     ("/Episode_Reward/tracking_lin_vel", "lin. velocity tracking (per s)"),
     ("Gate/rate", "VAE gate rate (fraction E <= tau)"),
     ("Perf/total_fps", "env steps / s"),
+    ("/Curriculum/promoted_share", "share of ended episodes promoted"),
+    ("/Episode_Reward/action_rate", "action-rate penalty (per s)"),
+    ("Agent/percep/mean_action_std", "perceptive action std (stage 2)"),
 ]
 
 
@@ -27,7 +30,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     args = p.parse_args()
     labels = args.labels or args.runs
-    fig, axes = plt.subplots(2, 3, figsize=(13, 6.5))
+    fig, axes = plt.subplots(3, 3, figsize=(13, 9.5))
     for i, (run, label) in enumerate(zip(args.runs, labels)):
         ea = EventAccumulator(run, size_guidance={"scalars": 0})
         ea.Reload()

@@ -187,6 +187,20 @@ def test_a_zero_initialised_perceptive_agent_starts_as_the_blind_controller(stag
     assert not torch.equal(blind_mean, torch.zeros_like(blind_mean))
 
 
+def test_the_perceptive_noise_is_capped_at_its_initial_std(stage1_path):
+    """The entropy bonus alone grew the perceptive std 0.25 -> 0.54 on the GPU: rsl-rl's std_range holds it down."""
+    cap = train_cfg(stage=2).percep_policy.max_std
+    runner = make_runner(stage1_path)
+    distribution = runner.percep_alg.actor.distribution
+    with torch.no_grad():
+        distribution.std_param.fill_(2 * cap)  # where an unclamped parameter drifts
+    with torch.inference_mode():
+        _, a_percep, percep_mean = runner.act(runner.env.get_observations())
+    torch.testing.assert_close(distribution.std, torch.full_like(distribution.std, cap))
+    assert (a_percep - percep_mean).std().item() < 1.3 * cap  # the sampled noise too, not only the logged std
+    assert make_runner(stage1_path, percep_policy__max_std=1.0).percep_alg.actor.distribution.std_range[1] == 1.0
+
+
 # --- the gate and P ---------------------------------------------------------------------------------------------------
 def test_penalty_equals_a_hand_computation_with_errors_on_both_sides_of_tau():
     torch.manual_seed(0)
