@@ -16,6 +16,14 @@ def _parse(text: str) -> Any:
         return text
 
 
+def _parse_bool(dotted: str, text: str) -> bool:
+    """true/false, yes/no, on/off, 1/0 in any case: a bare 'false' string would otherwise be truthy."""
+    words = {"true": True, "yes": True, "on": True, "1": True, "false": False, "no": False, "off": False, "0": False}
+    if text.strip().lower() not in words:
+        raise ValueError(f"'{dotted}' is a bool: got '{text}' (fix: {dotted}=true or {dotted}=false)")
+    return words[text.strip().lower()]
+
+
 def set_field(cfg: Any, dotted: str, value: Any) -> None:
     """Set `cfg.a.b.c = value`, with a clear error naming the valid fields on a typo."""
     *path, last = dotted.replace("__", ".").split(".")
@@ -28,6 +36,8 @@ def set_field(cfg: Any, dotted: str, value: Any) -> None:
         if i < len(path):
             node = getattr(node, name)
     old = getattr(node, last)
+    if isinstance(old, bool) and isinstance(value, str):
+        value = _parse_bool(dotted, value)
     if isinstance(value, str) and not isinstance(old, str):
         value = _parse(value)
     if isinstance(old, tuple) and isinstance(value, list):

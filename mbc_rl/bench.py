@@ -564,10 +564,11 @@ def env_case(task: str, stage: int, num_envs: int, device: torch.device, steps: 
     return row
 
 
-def _train_dict(stage: int, steps_per_env: int | None) -> tuple[Any, dict]:
+def _train_dict(stage: int, steps_per_env: int | None, train_set: dict | None = None) -> tuple[Any, dict]:
     import envs
+    from configs.overrides import apply_overrides
 
-    cfg = envs.get_task("go2_mbc").train_cfg(stage=stage)
+    cfg = apply_overrides(envs.get_task("go2_mbc").train_cfg(stage=stage), train_set)
     train = cfg.to_rsl_rl_dict(run_name="bench")
     if steps_per_env is not None:
         train["num_steps_per_env"] = steps_per_env
@@ -575,12 +576,12 @@ def _train_dict(stage: int, steps_per_env: int | None) -> tuple[Any, dict]:
 
 
 def _make_runner(stage: int, num_envs: int, device: torch.device, overrides: dict, log_dir: Path,
-                 steps_per_env: int | None, stage1_checkpoint: Path | None):
+                 steps_per_env: int | None, stage1_checkpoint: Path | None, train_set: dict | None = None):
     import envs
     from mbc_rl.runners.multi_agent_runner import MultiAgentRunner
     from mbc_rl.runners.roa_runner import RoaRunner
 
-    cfg, train = _train_dict(stage, steps_per_env)
+    cfg, train = _train_dict(stage, steps_per_env, train_set)
     torch.manual_seed(cfg.seed)
     env_overrides = {"seed": cfg.seed, **(STAGE2_ENV if stage == 2 else {}), **overrides}
     env = envs.make_env("go2_mbc", num_envs=num_envs, device=str(device), stage=stage, **env_overrides)
@@ -597,14 +598,14 @@ def _close_writer(runner) -> None:
 
 def train_case(stage: int, num_envs: int, device: torch.device, overrides: dict, log_dir: Path, warmup: int,
                iterations: int, profile_iterations: int, audit: bool, steps_per_env: int | None,
-               stage1_checkpoint: Path | None = None) -> tuple[dict, Path | None]:
+               stage1_checkpoint: Path | None = None, train_set: dict | None = None) -> tuple[dict, Path | None]:
     """One stage's `learn()` under the probe; returns its row and its newest checkpoint (the stage-2 hand-off)."""
     from mbc_rl.checkpoint import checkpoints_in
 
     memory = MemoryProbe(device)
     memory.start()
     start = time.perf_counter()
-    runner = _make_runner(stage, num_envs, device, overrides, log_dir, steps_per_env, stage1_checkpoint)
+    runner = _make_runner(stage, num_envs, device, overrides, log_dir, steps_per_env, stage1_checkpoint, train_set)
     build_s = time.perf_counter() - start
     probe = TrainingProbe(runner, device, warmup, iterations, profile_iterations, audit)
     probe.install()
@@ -768,6 +769,9 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
                    help="torch CPU threads (default: torch's; --quick: 1, small CPU ops are faster unthreaded)")
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
                    help="env config override for every case, e.g. --set terrain.num_rows=4 (repeatable)")
+    p.add_argument("--train-set", dest="train_set", action="append", default=[], metavar="KEY=VALUE",
+                   help="training config override for each training case (not the stage-1 hand-off), "
+                        "e.g. --train-set runner.cuda_graph_update=true (repeatable)")
     p.add_argument("--out", default=None, help="also write the JSON here")
     args = p.parse_args(argv)
     defaults = QUICK if args.quick else FULL
@@ -791,6 +795,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> dict:
     if device.type == "cuda" and device.index is None:
         device = torch.device("cuda", torch.cuda.current_device())
     overrides = {**(QUICK_TERRAIN if args.quick else {}), **parse_set_args(args.env_set)}
+    train_set = parse_set_args(args.train_set)
     started = time.perf_counter()
     result: dict[str, Any] = {"meta": metadata(device, argv, args.quick),
                               "config": {"num_envs": args.num_envs, "tasks": args.tasks, "env_steps": args.env_steps,
@@ -798,6 +803,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> dict:
                                          "warmup_iterations": args.warmup_iterations, "iterations": args.iterations,
                                          "profile_iterations": args.profile_iterations,
                                          "steps_per_env": args.steps_per_env, "audit": not args.no_audit,
+                                         "train_overrides": train_set,
                                          "env_overrides": overrides},
                               "env": [], "train": {}}
     for task in args.tasks:
@@ -815,7 +821,7 @@ def run(args: argparse.Namespace, argv: list[str]) -> dict:
             log(f"training case stage {stage}, {args.train_envs} envs on {device}")
             row, checkpoint = train_case(stage, args.train_envs, device, overrides, Path(tmp) / f"stage{stage}",
                                          args.warmup_iterations, args.iterations, args.profile_iterations,
-                                         not args.no_audit, args.steps_per_env, stage1_checkpoint)
+                                         not args.no_audit, args.steps_per_env, stage1_checkpoint, train_set)
             result["train"][f"stage{stage}"] = row
             if stage == 1:
                 stage1_checkpoint = checkpoint

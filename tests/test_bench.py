@@ -162,3 +162,13 @@ def test_timed_proxy_is_transparent():
     assert proxy.work(2, b=3) == 6 and proxy(4) == 40 and calls == ["work", "call"]
     proxy.value = 5  # assignments reach the wrapped object
     assert thing.value == 5 and proxy.value == 5 and isinstance(proxy, Thing)
+
+
+def test_train_set_reaches_the_training_config():
+    from mbc_rl.bench import _train_dict
+
+    _, train = _train_dict(2, None, {"percep_policy.max_std": "0.3", "runner.cuda_graph_update": "true"})
+    assert train["percep"]["actor"]["distribution_cfg"]["std_range"] == [0.0, 0.3]
+    assert train["cuda_graph_update"] is True
+    with pytest.raises(KeyError, match="percep_policy"):
+        _train_dict(1, None, {"percep_policy.max_std": "0.3"})  # a stage-2 field on stage 1: named, not ignored

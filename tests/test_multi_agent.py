@@ -40,11 +40,11 @@ TYPES = ("slope", "stairs_up", "gap", "pillars")  # the fake env's four terrain 
 class TerrainFakeEnv(FakeLeggedEnv):
     """The fake env with a 1 x 4 tile grid (two envs per column), so the per-terrain gate logs have types."""
 
-    def __init__(self, num_envs: int = 8, seed: int = 0) -> None:
-        super().__init__(num_envs=num_envs, seed=seed)
+    def __init__(self, num_envs: int = 8, seed: int = 0, device: str = "cpu") -> None:
+        super().__init__(num_envs=num_envs, seed=seed, device=device)
         self.terrain = SimpleNamespace(tile_type_ids=np.array([[TERRAIN_TYPES.index(t) for t in TYPES]]))
-        self.curriculum = SimpleNamespace(levels=torch.zeros(num_envs, dtype=torch.long),
-                                          cols=torch.arange(num_envs) * len(TYPES) // num_envs)
+        self.curriculum = SimpleNamespace(levels=torch.zeros(num_envs, dtype=torch.long, device=device),
+                                          cols=torch.arange(num_envs, device=device) * len(TYPES) // num_envs)
 
 
 def quietly(fn, *args, **kwargs):

@@ -16,6 +16,7 @@ from itertools import chain
 import torch
 import torch.nn as nn
 
+from mbc_rl.algorithms.graphed_update import GraphedUpdate, portable_state
 from mbc_rl.algorithms.perception_gate import gated_action_penalty
 from mbc_rl.algorithms.roa_ppo import ppo_terms, run_update
 from mbc_rl.optim import make_optimizer
@@ -50,6 +51,7 @@ class PerceptivePPO(PPO):
         self.optimizer = make_optimizer(ppo_kwargs.get("optimizer", "adam"), params, self.learning_rate)
         self.action_penalty_coef = action_penalty_coef
         self.gate_key = gate_key
+        self.graphed: GraphedUpdate | None = None  # set by the runner for runner.cuda_graph_update
 
     def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """Every term of the loss on one minibatch, with `total`; adapts a KL-adaptive learning rate."""
@@ -58,19 +60,25 @@ class PerceptivePPO(PPO):
         penalty = gated_action_penalty(terms["mean_actions"], gate)
         total = (terms["surrogate"] + self.value_loss_coef * terms["value"] - self.entropy_coef * terms["entropy"]
                  + self.action_penalty_coef * penalty)
+        kl = {"kl": terms["kl"]} if "kl" in terms else {}  # a graphed update's KL, for the rate after the replay
         return {"total": total, "surrogate": terms["surrogate"], "value": terms["value"], "entropy": terms["entropy"],
-                "action_penalty": penalty, "gate_rate": gate.float().mean()}
+                "action_penalty": penalty, "gate_rate": gate.float().mean(), **kl}
+
+    def _ppo_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+        losses = self.ppo_losses(batch)
+        self.optimizer.zero_grad()
+        losses.pop("total").backward()
+        if self.is_multi_gpu:
+            self.reduce_parameters()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+        self.optimizer.step()
+        return {key: value.detach() for key, value in losses.items()}
+
+    def save(self) -> dict:
+        return portable_state(super().save())
 
     def update(self) -> dict[str, float]:
-        def step(batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
-            losses = self.ppo_losses(batch)
-            self.optimizer.zero_grad()
-            losses.pop("total").backward()
-            if self.is_multi_gpu:
-                self.reduce_parameters()
-            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
-            nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
-            self.optimizer.step()
-            return losses
-
-        return run_update(self, step)
+        if self.graphed is None:
+            return run_update(self, self._ppo_step)
+        return run_update(self, lambda batch: self.graphed.run("ppo", self._ppo_step, batch, [self.optimizer]))

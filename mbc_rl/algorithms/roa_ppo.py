@@ -22,6 +22,7 @@ from typing import Callable
 import torch
 import torch.nn as nn
 
+from mbc_rl.algorithms.graphed_update import GraphedUpdate, portable_state, set_learning_rate
 from mbc_rl.distributed import all_reduce_mean, average_gradients, broadcast_float
 from mbc_rl.modules.roa_actor import RoaActor
 from mbc_rl.optim import make_optimizer
@@ -61,15 +62,23 @@ def linear_ramp(it: int, start_it: int, num_its: int, start_value: float, end_va
 
 def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
     """rsl-rl PPO's minibatch terms for any `alg` (shared by both stages' agents): clipped surrogate, (clipped) value
-    loss, entropy, and the actor's mean action (for action penalties). Adapts a KL-adaptive learning rate first."""
+    loss, entropy, and the actor's mean action (for action penalties). Adapts a KL-adaptive learning rate first;
+    under a CUDA graph (no host reads inside) it returns the KL instead, for run_update to adapt after the replay."""
     obs = batch.observations
     alg.actor(obs, stochastic_output=True)
     log_prob = alg.actor.get_output_log_prob(batch.actions)
     values = alg.critic(obs)
     entropy = alg.actor.output_entropy.mean()
     mean_actions = alg.actor.output_mean
+    kl = {}
     if alg.desired_kl is not None and alg.schedule == "adaptive":
-        adapt_learning_rate(alg, batch.old_distribution_params, alg.actor.output_distribution_params)
+        with torch.no_grad():
+            kl_mean = alg.actor.get_kl_divergence(batch.old_distribution_params,
+                                                  alg.actor.output_distribution_params).mean()
+        if getattr(alg, "graphed", None) is None:
+            adapt_learning_rate(alg, kl_mean)
+        else:
+            kl = {"kl": kl_mean}
 
     ratio = torch.exp(log_prob - torch.squeeze(batch.old_actions_log_prob))
     advantages = torch.squeeze(batch.advantages)
@@ -80,14 +89,13 @@ def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         value = torch.max((values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)).mean()
     else:
         value = (batch.returns - values).pow(2).mean()
-    return {"surrogate": surrogate, "value": value, "entropy": entropy, "mean_actions": mean_actions}
+    return {"surrogate": surrogate, "value": value, "entropy": entropy, "mean_actions": mean_actions, **kl}
 
 
-def adapt_learning_rate(alg: PPO, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
-    """rsl-rl's KL-adaptive rule: /1.5 above 2 x desired KL, x1.5 below desired KL / 2, within [1e-5, 1e-2].
-    On several ranks (rsl-rl's multi-GPU rule): the KL is averaged over the ranks, rank 0 sets the rate, all take it."""
-    with torch.no_grad():
-        kl = alg.actor.get_kl_divergence(old_params, new_params).mean()
+def adapt_learning_rate(alg: PPO, kl: torch.Tensor) -> None:
+    """rsl-rl's KL-adaptive rule on a minibatch's mean KL: /1.5 above 2 x desired KL, x1.5 below desired KL / 2,
+    within [1e-5, 1e-2]. On several ranks (rsl-rl's multi-GPU rule): the KL is averaged over the ranks, rank 0 sets
+    the rate, all take it."""
     kl_mean = (all_reduce_mean(kl) if alg.is_multi_gpu else kl).item()
     if alg.gpu_global_rank == 0:
         if kl_mean > alg.desired_kl * 2.0:
@@ -96,8 +104,7 @@ def adapt_learning_rate(alg: PPO, old_params: tuple[torch.Tensor, ...], new_para
             alg.learning_rate = min(1e-2, alg.learning_rate * 1.5)
     if alg.is_multi_gpu:
         alg.learning_rate = broadcast_float(alg.learning_rate, alg.device)
-    for group in alg.optimizer.param_groups:
-        group["lr"] = alg.learning_rate
+    set_learning_rate(alg.optimizer, alg.learning_rate)
 
 
 def run_update(alg: PPO, step: Callable[[RolloutStorage.Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
@@ -106,8 +113,12 @@ def run_update(alg: PPO, step: Callable[[RolloutStorage.Batch], dict[str, torch.
     (one host read per loss, at the end)."""
     sums: dict[str, torch.Tensor] = {}
     num_updates = 0
+    graphed: GraphedUpdate | None = getattr(alg, "graphed", None)
     for batch in alg.storage.mini_batch_generator(alg.num_mini_batches, alg.num_learning_epochs):
-        for key, value in step(batch).items():
+        for key, value in step(batch if graphed is None else graphed.load(batch)).items():
+            if key == "kl":  # only under a CUDA graph: the rate adapts after the replay
+                adapt_learning_rate(alg, value)
+                continue
             sums[key] = sums.get(key, 0.0) + value.detach()
         num_updates += 1
     obs = alg.storage.observations.flatten(0, 1)
@@ -160,6 +171,8 @@ class RoaPPO(PPO):
         self.action_penalty_reduction = action_penalty_reduction
         self.history_encoder_interval = history_encoder_interval
         self.roa_reg_schedule = (roa_reg_ramp_start, roa_reg_ramp_iterations, roa_reg_coef_start, roa_reg_coef_end)
+        self._roa_reg_coef = torch.zeros((), device=self.device)  # a tensor: a captured loss reads its new value
+        self.graphed: GraphedUpdate | None = None
         self.begin_iteration(0)
 
     # --- schedule ----------------------------------------------------------------------------------------------
@@ -172,6 +185,7 @@ class RoaPPO(PPO):
         self.history_iteration = self.is_history_iteration(it)
         start, length, v0, v1 = self.roa_reg_schedule
         self.roa_reg_coef = linear_ramp(it, start, length, v0, v1)
+        self._roa_reg_coef.fill_(self.roa_reg_coef)
 
     # --- rollout -----------------------------------------------------------------------------------------------
     def act(self, obs):
@@ -183,11 +197,20 @@ class RoaPPO(PPO):
     # --- update ------------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
         def step(batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
-            losses = self._history_encoder_step(batch) if self.history_iteration else self._ppo_step(batch)
-            losses["estimator"] = self._estimator_step(batch)
-            return losses
+            if self.history_iteration:
+                losses = self._run("history_encoder", self._history_encoder_step, batch, self.history_encoder_optimizer)
+            else:
+                losses = self._run("ppo", self._ppo_step, batch, self.optimizer)
+            estimator = self._run("estimator", self._estimator_step, batch, self.estimator_optimizer)
+            return {**losses, "estimator": estimator}
 
         return run_update(self, step)
+
+    def _run(self, name: str, step: Callable, batch: RolloutStorage.Batch, optimizer: torch.optim.Optimizer):
+        """`step(batch)`, or its CUDA-graph replay (`graphed`, set by the runner for runner.cuda_graph_update)."""
+        if self.graphed is None:
+            return step(batch)
+        return self.graphed.run(name, step, batch, [optimizer])
 
     def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """Every term of the PPO-iteration loss on one minibatch, with `total` (adapts the KL learning rate)."""
@@ -200,9 +223,10 @@ class RoaPPO(PPO):
         roa = roa_regularizer(self.actor.priv_latent(obs), z_hist)
         penalty = action_penalty(mean_actions, self.action_penalty_reduction)
         total = (surrogate + self.value_loss_coef * value - self.entropy_coef * entropy
-                 + self.roa_reg_coef * roa + self.action_penalty_coef * penalty)
+                 + self._roa_reg_coef * roa + self.action_penalty_coef * penalty)
+        kl = {"kl": terms["kl"]} if "kl" in terms else {}  # a graphed update's KL, for the rate after the replay
         return {"total": total, "surrogate": surrogate, "value": value, "entropy": entropy, "roa_reg": roa,
-                "action_penalty": penalty}
+                "action_penalty": penalty, **kl}
 
     def _ppo_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         losses = self.ppo_losses(batch)
@@ -253,14 +277,15 @@ class RoaPPO(PPO):
         self.average_gradients(chain(self.actor.policy_parameters(), self.critic.parameters()))
 
     def _adapt_learning_rate(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
-        adapt_learning_rate(self, old_params, new_params)
+        with torch.no_grad():
+            adapt_learning_rate(self, self.actor.get_kl_divergence(old_params, new_params).mean())
 
     # --- checkpoint --------------------------------------------------------------------------------------------
     def save(self) -> dict:
         saved = super().save()
         saved["history_encoder_optimizer_state_dict"] = self.history_encoder_optimizer.state_dict()
         saved["estimator_optimizer_state_dict"] = self.estimator_optimizer.state_dict()
-        return saved
+        return portable_state(saved)
 
     def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
         load_iteration = super().load(loaded_dict, load_cfg, strict)

@@ -146,6 +146,7 @@ class MultiAgentRunner(RoaRunner):
         self.percep_alg = alg_class.construct_algorithm(percep_obs, self.env, percep_cfg, self.device)
         if not isinstance(self.percep_alg, PerceptivePPO):
             raise TypeError(f"percep.algorithm must be a PerceptivePPO, got {type(self.percep_alg).__name__}")
+        self.percep_alg.graphed = self.graphed_update()
         self.cfg["percep"]["obs_groups"] = percep_cfg["obs_groups"]
         self.obs_shapes.update({key: tuple(value.shape[1:]) for key, value in percep_obs.items()})  # both agents
         self.initialized_from: str | None = None

@@ -18,6 +18,7 @@ import time
 import torch
 from tensordict import TensorDict
 
+from mbc_rl.algorithms.graphed_update import GraphedUpdate
 from mbc_rl.algorithms.roa_ppo import RoaPPO
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint
 from mbc_rl.distributed import broadcast_module, init_process_group
@@ -169,6 +170,16 @@ class RoaRunner(OnPolicyRunner):
         self.vae_trainer = HeightmapVAETrainer(self.vae, self.env.num_envs, self.device, **vae_cfg["trainer"],
                                                multi_gpu_cfg=self.cfg["multi_gpu"])
         self._saved_at: int | None = None
+        self.alg.graphed = self.graphed_update()
+
+    def graphed_update(self) -> GraphedUpdate | None:
+        """A CUDA-graph holder for one agent's minibatch steps when runner.cuda_graph_update is on (else None)."""
+        if not self.cfg.get("cuda_graph_update", False):
+            return None
+        if self.is_distributed:  # the gradient all-reduce between backward and step is not captured
+            raise ValueError("runner.cuda_graph_update does not support multi-GPU runs "
+                             "(fix: --train-set runner.cuda_graph_update=False)")
+        return GraphedUpdate(self.device)
 
     def _configure_multi_gpu(self) -> None:
         """rsl-rl's torchrun setup, with gloo allowed for `--device cpu` (tests); NCCL on cuda:<local rank>."""
