@@ -81,18 +81,6 @@ def assert_same_parameters(a: torch.nn.Module, b: torch.nn.Module, **tol) -> Non
         torch.testing.assert_close(pa, pb, msg=name, **tol)
 
 
-@pytest.fixture(scope="module")
-def stage1_path(tmp_path_factory):
-    """A one-iteration stage-1 checkpoint (blind agent, VAE, tau) for the stage-2 runners."""
-    torch.manual_seed(0)
-    cfg = stage1_blind()
-    cfg.vae.mini_batch_size = 64
-    log_dir = tmp_path_factory.mktemp("graphed") / "s1"
-    runner = quietly(RoaRunner, FakeLeggedEnv(num_envs=8), cfg.to_rsl_rl_dict("s1"), log_dir=str(log_dir))
-    quietly(runner.learn, 1)
-    return log_dir / "model_1.pt"
-
-
 # --- CPU: the data path the graphs replay ------------------------------------------------------------------------
 def test_the_static_path_trains_stage1_exactly_as_the_eager_update():
     eager, static = stage1_runner(), stage1_runner()

@@ -18,7 +18,7 @@ import torch
 
 from configs.overrides import apply_overrides
 from configs.terrain import TERRAIN_TYPES
-from configs.train import stage1_blind, train_cfg
+from configs.train import train_cfg
 from mbc_rl import checkpoint as ckpt
 from mbc_rl.algorithms.perception_gate import GateStatistics, PerceptionGate, gated_action_penalty
 from mbc_rl.modules.heightmap_vae import HeightmapVAE
@@ -29,7 +29,6 @@ from mbc_rl.runners.multi_agent_runner import (
     needs_stage1,
     resolve_stage1_checkpoint,
 )
-from mbc_rl.runners.roa_runner import RoaRunner
 from tests.fake_env import FakeLeggedEnv
 from tests.test_roa_runner import scalars
 
@@ -50,18 +49,6 @@ class TerrainFakeEnv(FakeLeggedEnv):
 def quietly(fn, *args, **kwargs):
     with contextlib.redirect_stdout(io.StringIO()):
         return fn(*args, **kwargs)
-
-
-@pytest.fixture(scope="module")
-def stage1_path(tmp_path_factory) -> Path:
-    """A one-iteration stage-1 run on the fake env: blind agent, trained VAE, measured tau."""
-    torch.manual_seed(0)
-    cfg = stage1_blind()
-    cfg.vae.mini_batch_size = 64
-    log_dir = tmp_path_factory.mktemp("stage1") / "run"
-    runner = quietly(RoaRunner, FakeLeggedEnv(num_envs=8), cfg.to_rsl_rl_dict("s1"), log_dir=str(log_dir))
-    quietly(runner.learn, 1)
-    return log_dir / "model_1.pt"
 
 
 def stage2_dict(**overrides) -> dict:
