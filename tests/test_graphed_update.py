@@ -103,13 +103,18 @@ def test_the_static_path_trains_stage2_exactly_as_the_eager_update(stage1_path):
         assert_same_parameters(e.critic, s.critic, rtol=0, atol=0)
 
 
-def test_a_kl_adaptive_rate_still_adapts_when_the_kl_is_read_after_the_step():
-    runner = stage1_runner(schedule="adaptive")
-    runner.alg.graphed = CheckedStatic()  # a host read of the KL inside the step would fail here
-    start = runner.alg.learning_rate
-    learn(runner, 2)
-    assert runner.alg.learning_rate != start
-    assert runner.alg.optimizer.param_groups[0]["lr"] == pytest.approx(runner.alg.learning_rate)
+def test_a_kl_adaptive_rate_adapts_on_the_device_as_the_eager_rule_on_the_host():
+    eager, static = stage1_runner(schedule="adaptive"), stage1_runner(schedule="adaptive")
+    static.alg.graphed = CheckedStatic()  # a host read of the KL inside the step would fail here
+    start = eager.alg.learning_rate
+    learn(eager, 2)
+    learn(static, 2)
+    assert eager.alg.learning_rate != start  # the rule acted on this data
+    rate = static.alg.optimizer.param_groups[0]["lr"]
+    assert torch.is_tensor(rate) and float(rate) == static.alg.learning_rate  # read back for the logs
+    assert static.alg.learning_rate == eager.alg.learning_rate
+    for name in ("actor", "critic"):
+        assert_same_parameters(getattr(eager.alg, name), getattr(static.alg, name), rtol=0, atol=0)
 
 
 def test_graphs_on_a_cpu_run_are_a_clear_error():

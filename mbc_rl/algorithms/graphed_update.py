@@ -8,8 +8,8 @@ shapes and no host reads, so it is captured once and replayed: one launch instea
 - `run(name, step, batch, optimizers)`: the first `warmup` calls run `step` eagerly on a side stream (as
   torch.cuda.graphs asks; they are real training steps), the next one captures it, every later one replays it.
   Outputs are static tensors that the next replay overwrites: read them before (run_update sums them at once).
-- What may change between replays lives in tensors: the learning rate (`make_capturable`) and ROA's coefficient.
-  A KL-adaptive rate reads the KL after the replay, so it applies from the next minibatch on (eager: this one).
+- What may change between replays lives in tensors: the learning rate (`make_capturable`; a KL-adaptive rate is
+  then adapted on the device, inside the step, as the eager rule does it on the host) and ROA's coefficient.
 """
 
 from __future__ import annotations
@@ -40,15 +40,18 @@ def _copy(dst: Any, src: Any) -> None:
             _copy(d, s)
 
 
-def make_capturable(optimizer: torch.optim.Optimizer, device: torch.device) -> None:
-    """Adam/AdamW that a graph can hold: `capturable`, the learning rate a device tensor, step counts on the device."""
+def make_capturable(optimizer: torch.optim.Optimizer, device: torch.device, capturable: bool = True) -> None:
+    """Adam/AdamW that a graph can hold: `capturable`, the learning rate a device tensor, step counts on the device.
+    Idempotent (a checkpoint load puts float rates back). `capturable=False`: the tensor rate only (CPU tests)."""
     for group in optimizer.param_groups:
         if "capturable" not in group:
             raise ValueError(f"cuda_graph_update needs Adam or AdamW, got {type(optimizer).__name__} "
                              "(fix: algorithm.optimizer=adam, or runner.cuda_graph_update=False)")
-        group["capturable"] = True
+        group["capturable"] = group["capturable"] or capturable
         if not torch.is_tensor(group["lr"]):
-            group["lr"] = torch.tensor(float(group["lr"]), device=device)
+            # CUDA's fused Adam reads a float32 rate; float64 on the CPU keeps the static path equal to eager
+            dtype = torch.float64 if device.type == "cpu" else torch.float32
+            group["lr"] = torch.tensor(float(group["lr"]), device=device, dtype=dtype)
     for state in optimizer.state.values():
         if "step" in state:
             state["step"] = state["step"].to(device=device, dtype=torch.float32)
@@ -107,11 +110,13 @@ class GraphedUpdate:
         """`step(batch)` on the static batch: eager warm-up, then capture, then replay."""
         if batch is not self.batch:
             raise RuntimeError("GraphedUpdate.run needs the batch that load() returned")
-        if not self.capture:
-            return step(batch)
         if name in self.graphs:
             self.graphs[name].replay()
             return self.outputs[name]
+        for optimizer in optimizers:  # the same optimizer state and rate tensors in warm-up, capture and replays
+            make_capturable(optimizer, self.device, capturable=self.capture)
+        if not self.capture:
+            return step(batch)
         calls = self.calls[name] = self.calls.get(name, 0) + 1
         if calls <= self.warmup:
             side = self._side = self._side or torch.cuda.Stream(self.device)
@@ -121,7 +126,6 @@ class GraphedUpdate:
             torch.cuda.current_stream(self.device).wait_stream(side)
             return out
         for optimizer in optimizers:
-            make_capturable(optimizer, self.device)
             optimizer.zero_grad(set_to_none=True)  # gradients allocated inside the capture: assigned, not summed
         torch.cuda.synchronize(self.device)
         graph = torch.cuda.CUDAGraph()

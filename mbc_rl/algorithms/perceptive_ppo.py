@@ -60,9 +60,8 @@ class PerceptivePPO(PPO):
         penalty = gated_action_penalty(terms["mean_actions"], gate)
         total = (terms["surrogate"] + self.value_loss_coef * terms["value"] - self.entropy_coef * terms["entropy"]
                  + self.action_penalty_coef * penalty)
-        kl = {"kl": terms["kl"]} if "kl" in terms else {}  # a graphed update's KL, for the rate after the replay
         return {"total": total, "surrogate": terms["surrogate"], "value": terms["value"], "entropy": terms["entropy"],
-                "action_penalty": penalty, "gate_rate": gate.float().mean(), **kl}
+                "action_penalty": penalty, "gate_rate": gate.float().mean()}
 
     def _ppo_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         losses = self.ppo_losses(batch)

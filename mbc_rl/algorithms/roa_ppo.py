@@ -62,23 +62,21 @@ def linear_ramp(it: int, start_it: int, num_its: int, start_value: float, end_va
 
 def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
     """rsl-rl PPO's minibatch terms for any `alg` (shared by both stages' agents): clipped surrogate, (clipped) value
-    loss, entropy, and the actor's mean action (for action penalties). Adapts a KL-adaptive learning rate first;
-    under a CUDA graph (no host reads inside) it returns the KL instead, for run_update to adapt after the replay."""
+    loss, entropy, and the actor's mean action (for action penalties). Adapts a KL-adaptive learning rate first
+    (under a CUDA graph, on the device: a graph cannot read the KL on the host)."""
     obs = batch.observations
     alg.actor(obs, stochastic_output=True)
     log_prob = alg.actor.get_output_log_prob(batch.actions)
     values = alg.critic(obs)
     entropy = alg.actor.output_entropy.mean()
     mean_actions = alg.actor.output_mean
-    kl = {}
     if alg.desired_kl is not None and alg.schedule == "adaptive":
         with torch.no_grad():
-            kl_mean = alg.actor.get_kl_divergence(batch.old_distribution_params,
-                                                  alg.actor.output_distribution_params).mean()
+            kl = alg.actor.get_kl_divergence(batch.old_distribution_params, alg.actor.output_distribution_params)
         if getattr(alg, "graphed", None) is None:
-            adapt_learning_rate(alg, kl_mean)
+            adapt_learning_rate(alg, kl.mean())
         else:
-            kl = {"kl": kl_mean}
+            adapt_learning_rate_on_device(alg, kl.mean())
 
     ratio = torch.exp(log_prob - torch.squeeze(batch.old_actions_log_prob))
     advantages = torch.squeeze(batch.advantages)
@@ -89,7 +87,7 @@ def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         value = torch.max((values - batch.returns).pow(2), (value_clipped - batch.returns).pow(2)).mean()
     else:
         value = (batch.returns - values).pow(2).mean()
-    return {"surrogate": surrogate, "value": value, "entropy": entropy, "mean_actions": mean_actions, **kl}
+    return {"surrogate": surrogate, "value": value, "entropy": entropy, "mean_actions": mean_actions}
 
 
 def adapt_learning_rate(alg: PPO, kl: torch.Tensor) -> None:
@@ -107,6 +105,17 @@ def adapt_learning_rate(alg: PPO, kl: torch.Tensor) -> None:
     set_learning_rate(alg.optimizer, alg.learning_rate)
 
 
+def adapt_learning_rate_on_device(alg: PPO, kl: torch.Tensor) -> None:
+    """The same rule on the optimizer's device-tensor rate (`make_capturable`), with no host read: what a CUDA graph
+    can hold. `alg.learning_rate` (logs) is read back once per update, in run_update."""
+    with torch.no_grad():
+        for group in alg.optimizer.param_groups:
+            lr = group["lr"]
+            lower, higher = (lr / 1.5).clamp(min=1e-5), (lr * 1.5).clamp(max=1e-2)
+            lr.copy_(torch.where(kl > alg.desired_kl * 2.0, lower,
+                                 torch.where((kl > 0.0) & (kl < alg.desired_kl / 2.0), higher, lr)))
+
+
 def run_update(alg: PPO, step: Callable[[RolloutStorage.Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
     """rsl-rl PPO's update frame for both stages' agents: `step` on every minibatch of every epoch, then the
     observation normalizers on the rollout and a cleared storage; returns each loss averaged over the minibatches
@@ -116,11 +125,10 @@ def run_update(alg: PPO, step: Callable[[RolloutStorage.Batch], dict[str, torch.
     graphed: GraphedUpdate | None = getattr(alg, "graphed", None)
     for batch in alg.storage.mini_batch_generator(alg.num_mini_batches, alg.num_learning_epochs):
         for key, value in step(batch if graphed is None else graphed.load(batch)).items():
-            if key == "kl":  # only under a CUDA graph: the rate adapts after the replay
-                adapt_learning_rate(alg, value)
-                continue
             sums[key] = sums.get(key, 0.0) + value.detach()
         num_updates += 1
+    if graphed is not None and alg.schedule == "adaptive":
+        alg.learning_rate = float(alg.optimizer.param_groups[0]["lr"])  # the device-tensor rate, for the logs
     obs = alg.storage.observations.flatten(0, 1)
     alg.actor.update_normalization(obs)
     alg.critic.update_normalization(obs)
@@ -224,9 +232,8 @@ class RoaPPO(PPO):
         penalty = action_penalty(mean_actions, self.action_penalty_reduction)
         total = (surrogate + self.value_loss_coef * value - self.entropy_coef * entropy
                  + self._roa_reg_coef * roa + self.action_penalty_coef * penalty)
-        kl = {"kl": terms["kl"]} if "kl" in terms else {}  # a graphed update's KL, for the rate after the replay
         return {"total": total, "surrogate": surrogate, "value": value, "entropy": entropy, "roa_reg": roa,
-                "action_penalty": penalty, **kl}
+                "action_penalty": penalty}
 
     def _ppo_step(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         losses = self.ppo_losses(batch)
