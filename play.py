@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 from pathlib import Path
 
 from mbc_rl.render import choose_gl_backend
@@ -190,8 +192,9 @@ def main(argv: list[str] | None = None) -> dict:
             viewer.close()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    command = shlex.join(["python", "play.py", *(sys.argv[1:] if argv is None else argv)])
     result = {"controller": controller.source, "terrain": args.terrain, "device": args.device,
-              **summary(traj, drop)}
+              **summary(traj, drop), "command": command}
     plot(traj, drop, args.video_env, out / "play.png",
          f"{controller.source}\n{args.terrain}, {args.num_envs} robots, x command 1 m/s")
     result["video"] = make_video(env, traj, args, out)

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,8 +208,9 @@ def main(argv: list[str] | None = None) -> dict:
     else:
         result = run_perception_failure(setup, args.num_envs, args.steps or 1000)
         table = perception_failure_markdown(result)
+    command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
     result.update(controller=controller.source, device=args.device, seed=args.seed, overrides=setup.overrides,
-                  seconds=time.time() - start)
+                  seconds=time.time() - start, command=command)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"eval_{args.protocol.replace('-', '_')}"

@@ -150,12 +150,25 @@ def test_tough_targets_come_from_the_generated_tiles():
 TINY = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=2", "--set", "terrain.border_size=2.0"]
 
 
-def test_both_protocols_end_to_end_on_a_tiny_setup(tmp_path, one_thread):
-    with contextlib.redirect_stdout(io.StringIO()):
-        pf = eval_main(["--protocol", "perception-failure", "--random-init", "--num-envs", "2", "--steps", "110",
-                        "--out", str(tmp_path), *TINY])
-        tough = eval_main(["--protocol", "tough", "--random-init", "--trials", "2", "--envs-per-trial", "1",
-                           "--steps", "10", "--out", str(tmp_path), *TINY])
+@pytest.fixture(scope="module")
+def tiny_evals(tmp_path_factory):
+    """Both protocols with an untrained controller on a tiny setup: (out dir, perception-failure, tough results)."""
+    out = tmp_path_factory.mktemp("eval")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            pf = eval_main(["--protocol", "perception-failure", "--random-init", "--num-envs", "2", "--steps", "110",
+                            "--out", str(out), *TINY])
+            tough = eval_main(["--protocol", "tough", "--random-init", "--trials", "2", "--envs-per-trial", "1",
+                               "--steps", "10", "--out", str(out), *TINY])
+    finally:
+        torch.set_num_threads(threads)
+    return out, pf, tough
+
+
+def test_both_protocols_end_to_end_on_a_tiny_setup(tiny_evals):
+    tmp_path, pf, tough = tiny_evals
     saved = json.loads((tmp_path / "eval_perception_failure.json").read_text())
     assert set(saved["layouts"]) == {"up", "down", "discrete"} and saved["num_envs"] == 2
     assert all(row["map_max_abs"] == 0.0 for row in saved["layouts"].values())  # the height map is zero throughout
@@ -168,3 +181,28 @@ def test_both_protocols_end_to_end_on_a_tiny_setup(tmp_path, one_thread):
     assert len(tough["rows"]) == 12 and all(len(r["trial_rates"]) == 2 for r in tough["rows"].values())
     md = (tmp_path / "eval_tough.md").read_text()
     assert "| 0.35 m | 0.0 % (sd 0.0) | 99.3 % | 0.30 m |" in md and "size 0.7, distance 1.3" in md
+
+
+def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_evals, tmp_path, one_thread):
+    from scripts.write_results import write_results
+    from tests.test_play import TINY_ARGS, import_play
+
+    eval_dir, pf, _ = tiny_evals
+    play_dir = tmp_path / "play_stairs"
+    with contextlib.redirect_stdout(io.StringIO()):
+        play = import_play().main(["--random-init", "--num-envs", "2", "--duration", "1s", "--drop-heightmap-at",
+                                   "0.5s", "--terrain", "stairs", "--no-video", "--out", str(play_dir), *TINY_ARGS])
+    out = tmp_path / "docs" / "RESULTS.md"
+    curve = tmp_path / "docs" / "figures" / "stage1_training.png"
+    curve.parent.mkdir(parents=True)
+    curve.write_bytes(b"png")
+    text = write_results(eval_dir, [play_dir], [curve], out)
+    assert "| 2 (`stage2.pt`) |" in text and "![stage1_training](figures/stage1_training.png)" in text
+    assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in text  # the comparison table, ours on top
+    assert f"| **ours** | {pf['ours']['Up Stair Success']:.0f} % |" in text
+    assert "| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |" in text
+    assert "    python -m mbc_rl.eval --protocol perception-failure --random-init" in text  # each table's command
+    assert f"| stairs | 2 | 0.5 s | {play['falls_before_drop']} / {play['falls_after_drop']} |" in text
+    assert "    python play.py --random-init" in text and (out.parent / "figures/results_drop_stairs.png").is_file()
+    with pytest.raises(SystemExit, match="python -m mbc_rl.eval --protocol tough"):
+        write_results(tmp_path, [], [], tmp_path / "RESULTS.md")  # no evaluations there: the command that makes them
