@@ -2,7 +2,8 @@
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the stage-2 training bench (BENCH=1).
-# CHECK=1 runs the CUDA-graph tests first. TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages (and BENCH_ARGS to the bench).
+# CHECK=1 runs the CUDA-graph tests first. TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
+# ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
 # checkpoint of the last stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console
@@ -24,6 +25,7 @@ resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
 train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
        --train-set runner.save_interval="$SAVE")
 for kv in ${TRAIN_SET:-}; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="runner.cuda_graph_update=true"
+for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
 [ "$S1" -gt 0 ] && timeout "$S1" python train.py --stage 1 "${train[@]}" "${resume[@]}" > "$RES/train_stage1.log" 2>&1
 resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
 [ "$S2" -gt 0 ] && timeout "$S2" python train.py --stage 2 "${train[@]}" "${resume2[@]}" > "$RES/train_stage2.log" 2>&1
