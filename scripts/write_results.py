@@ -24,18 +24,18 @@ from mbc_rl.eval import perception_failure_markdown, tough_markdown
 MANIFEST = Path("resources/policies/go2_mbc/manifest.json")
 
 
-def read_json(path: Path, what: str) -> dict:
-    if not path.is_file():
-        raise SystemExit(f"[results] no {what} at {path} (fix: {FIXES[what]})")
-    return json.loads(path.read_text())
-
-
-FIXES = {
+FIXES = {  # what makes each input, named in the error when it is missing
     "manifest": "ship the trained weights first: scripts/ship_policy.py",
     "tough evaluation": "python -m mbc_rl.eval --protocol tough --out <the --eval dir>",
     "perception-failure evaluation": "python -m mbc_rl.eval --protocol perception-failure --out <the --eval dir>",
     "play summary": "python play.py --drop-heightmap-at 5s --terrain stairs --out <the --play dir>",
 }
+
+
+def read_json(path: Path, what: str) -> dict:
+    if not path.is_file():
+        raise SystemExit(f"[results] no {what} at {path} (fix: {FIXES[what]})")
+    return json.loads(path.read_text())
 
 
 def controller_section(manifest: dict) -> list[str]:
