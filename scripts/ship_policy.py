@@ -23,9 +23,9 @@ DEST = Path("resources/policies/go2_mbc")
 
 
 def strip(obj):
-    """Drop optimizer states; float tensors to float16."""
+    """Drop optimizer states and the terrain levels (training state, not policy); float tensors to float16."""
     if isinstance(obj, dict):
-        return {k: strip(v) for k, v in obj.items() if "optimizer" not in str(k)}
+        return {k: strip(v) for k, v in obj.items() if "optimizer" not in str(k) and k != "curriculum_levels"}
     if isinstance(obj, torch.Tensor) and obj.is_floating_point():
         return obj.detach().to("cpu", torch.float16)
     return obj

@@ -256,3 +256,26 @@ def test_the_runner_turns_tf32_matmuls_on_only_when_the_config_asks():
         assert matmul.allow_tf32 is False
     finally:
         matmul.allow_tf32 = before
+
+
+def test_a_resume_puts_every_robot_back_on_its_terrain_level(tmp_path):
+    from configs.terrain import TerrainCfg
+    from envs.terrain import Terrain, TerrainCurriculum
+
+    def runner_with_levels(seed: int):
+        runner = make_runner(tmp_path / f"run{seed}", seed=seed)
+        terrain = Terrain(TerrainCfg(mix={"slope": 1.0}, num_rows=10, num_cols=1, tile_size=2.0, border_size=1.0))
+        runner.env.curriculum = TerrainCurriculum(terrain, runner.env.num_envs, "cpu", torch.Generator().manual_seed(seed))
+        return runner
+
+    first = runner_with_levels(0)
+    first.env.curriculum.levels = torch.tensor([9, 8, 7, 6, 0, 1, 2, 3])  # what training left
+    first.save(str(tmp_path / "model_5.pt"))
+    second = runner_with_levels(1)
+    assert not torch.equal(second.env.curriculum.levels, first.env.curriculum.levels)
+    second.load(str(tmp_path / "model_5.pt"))  # --resume
+    assert torch.equal(second.env.curriculum.levels, first.env.curriculum.levels)
+    warm = runner_with_levels(2)
+    drawn = warm.env.curriculum.levels.clone()
+    warm.load(str(tmp_path / "model_5.pt"), load_cfg={"actor": True, "critic": True, "vae": True})  # --init-weights
+    assert torch.equal(warm.env.curriculum.levels, drawn)  # weights only: the levels start afresh

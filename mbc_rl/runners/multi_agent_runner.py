@@ -308,6 +308,7 @@ class MultiAgentRunner(RoaRunner):
             "vae_tau": self.vae_trainer.tau, "vae_tau_paper": self.vae_trainer.tau_paper,
             "vae_tau_stats": dict(self.vae_trainer.tau_stats),
             "tau": self.gate.tau, "gate_mode": self.gate.mode, "stage1": dict(self.stage1_info),
+            **self.curriculum_state(),
         }
         atomic_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
@@ -331,6 +332,8 @@ class MultiAgentRunner(RoaRunner):
         if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
             self.gate.vae = self.vae
         self.initialized_from = str(path)
+        if load_cfg is None:
+            self.restore_curriculum(loaded)
         return loaded["infos"]
 
     # --- deploy ---------------------------------------------------------------------------------------------------

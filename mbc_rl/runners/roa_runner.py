@@ -269,7 +269,7 @@ class RoaRunner(OnPolicyRunner):
         saved = self.alg.save()
         saved.update(self.vae_trainer.state_dict())
         saved.update(format=CHECKPOINT_FORMAT, iter=self.current_learning_iteration, infos=infos, train_cfg=self.cfg,
-                     obs_shapes=self.obs_shapes, num_actions=self.env.num_actions)
+                     obs_shapes=self.obs_shapes, num_actions=self.env.num_actions, **self.curriculum_state())
         atomic_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
@@ -286,7 +286,28 @@ class RoaRunner(OnPolicyRunner):
             self.current_learning_iteration = loaded["iter"]
         if load_cfg is None or load_cfg.get("vae"):
             self.vae_trainer.load_state_dict(loaded, load_optimizer=load_cfg is None or bool(load_cfg.get("optimizer")))
+        if load_cfg is None:  # a resume, not a warm start from weights
+            self.restore_curriculum(loaded)
         return loaded["infos"]
+
+    # --- terrain curriculum across resumes -------------------------------------------------------------------------
+    def curriculum_state(self) -> dict:
+        """The robots' terrain levels, saved so a resumed run starts where its robots were (legged_gym redraws
+        them, and the robots climb back one level per episode)."""
+        curriculum = getattr(self.env, "curriculum", None)
+        return {} if curriculum is None else {"curriculum_levels": curriculum.levels.detach().cpu()}
+
+    def restore_curriculum(self, loaded: dict) -> None:
+        """Each env's saved level (its tile from its next episode on) when the run has as many envs as the saved one."""
+        curriculum, levels = getattr(self.env, "curriculum", None), loaded.get("curriculum_levels")
+        if curriculum is None or levels is None or not getattr(curriculum, "enabled", False):
+            return
+        if levels.numel() != curriculum.levels.numel():
+            print(f"[resume] {levels.numel()} saved terrain levels for {curriculum.levels.numel()} envs: the "
+                  "levels start afresh", flush=True)
+            return
+        levels = levels.to(curriculum.levels.device, curriculum.levels.dtype)
+        curriculum.levels = levels.clamp(0, curriculum.num_rows - 1)
 
     def get_inference_policy(self, device: str | None = None):
         """The deploy path (history encoder + estimator) as a callable on observation TensorDicts."""
