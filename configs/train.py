@@ -274,6 +274,9 @@ class Stage2Cfg:
         schedule = "adaptive" if self.adaptive_lr else "fixed"
         out["algorithm"]["schedule"] = schedule
         p, g = self.percep_policy, self.gate
+        if not 0.0 < p.init_std <= p.max_std:
+            raise ValueError(f"percep_policy.init_std ({p.init_std}) must be in (0, percep_policy.max_std = "
+                             f"{p.max_std}] (fix: --train-set percep_policy.max_std={p.init_std}, or a smaller init_std)")
         out["percep"] = {
             "obs_groups": {"actor": ["proprio", "heightmap", "a_blind_now"], "critic": list(self.runner.critic_obs)},
             "algorithm": {

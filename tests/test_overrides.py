@@ -26,3 +26,11 @@ def test_numbers_and_typos():
     assert cfg.runner.save_interval == 7
     with pytest.raises(KeyError, match="valid: .*max_std"):
         apply_overrides(train_cfg(stage=2), {"percep_policy.max_sdt": "0.3"})
+
+
+def test_a_perceptive_noise_start_above_its_cap_is_a_clear_error():
+    cfg = apply_overrides(train_cfg(stage=2), {"percep_policy.init_std": 0.5})
+    with pytest.raises(ValueError, match="percep_policy.max_std=0.5"):
+        cfg.to_rsl_rl_dict()
+    apply_overrides(cfg, {"percep_policy.max_std": 0.5})
+    assert cfg.to_rsl_rl_dict()["percep"]["actor"]["distribution_cfg"]["std_range"] == [0.0, 0.5]
