@@ -140,24 +140,33 @@ def test_a_graphed_runs_checkpoint_resumes_without_graphs():
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
 
 
+def one_iteration(runner, it: int) -> None:
+    """Iteration `it` alone (0: history encoder + estimator, 1: PPO + estimator), from the same RNG state: the
+    compared runners collect the same rollout, whatever RNG draws their updates made before."""
+    runner.current_learning_iteration = it
+    learn(runner, 1)
+
+
 @cuda
-def test_captured_graphs_train_stage1_as_the_eager_update():
+@pytest.mark.parametrize("it, captured", [(0, {"history_encoder", "estimator"}), (1, {"ppo", "estimator"})])
+def test_captured_graphs_train_stage1_as_the_eager_update(it, captured):
     torch.backends.cuda.matmul.allow_tf32 = False
     eager, graphed = stage1_runner("cuda"), stage1_runner("cuda", graph=True)
-    learn(eager, 2)
-    learn(graphed, 2)
-    assert set(graphed.alg.graphed.graphs) == {"history_encoder", "ppo", "estimator"}  # 20 calls each: captured
+    one_iteration(eager, it)
+    one_iteration(graphed, it)
+    assert set(graphed.alg.graphed.graphs) == captured  # 20 calls each: 3 warm-up, the capture, 16 replays
     for name in ("actor", "critic"):
         assert_same_parameters(getattr(eager.alg, name), getattr(graphed.alg, name), rtol=1e-4, atol=1e-5)
 
 
 @cuda
-def test_captured_graphs_train_stage2_as_the_eager_update(stage1_path):
+@pytest.mark.parametrize("it", [0, 1])
+def test_captured_graphs_train_stage2_as_the_eager_update(stage1_path, it):
     torch.backends.cuda.matmul.allow_tf32 = False
     eager, graphed = stage2_runner(stage1_path, "cuda"), stage2_runner(stage1_path, "cuda", graph=True)
-    learn(eager, 2)
-    learn(graphed, 2)
-    assert "ppo" in graphed.alg.graphed.graphs and "ppo" in graphed.percep_alg.graphed.graphs
+    one_iteration(eager, it)
+    one_iteration(graphed, it)
+    assert "estimator" in graphed.alg.graphed.graphs and "ppo" in graphed.percep_alg.graphed.graphs
     for e, g in ((eager.alg, graphed.alg), (eager.percep_alg, graphed.percep_alg)):
         assert_same_parameters(e.actor, g.actor, rtol=1e-4, atol=1e-5)
         assert_same_parameters(e.critic, g.critic, rtol=1e-4, atol=1e-5)
