@@ -79,6 +79,12 @@ def portable_state(saved: dict) -> dict:
     return saved
 
 
+def run_step(graphed: GraphedUpdate | None, name: str, step: Callable[[RolloutStorage.Batch], Any],
+             batch: RolloutStorage.Batch, optimizer: torch.optim.Optimizer) -> Any:
+    """`step(batch)`, or its CUDA-graph replay when the algorithm has a `graphed` (runner.cuda_graph_update)."""
+    return step(batch) if graphed is None else graphed.run(name, step, batch, [optimizer])
+
+
 class GraphedUpdate:
     """Static minibatch buffers and one CUDA graph per step function of one algorithm. `capture=False` runs every
     step eagerly on the static buffers (any device): the same data path without graphs, to test against."""

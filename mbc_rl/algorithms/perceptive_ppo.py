@@ -16,7 +16,7 @@ from itertools import chain
 import torch
 import torch.nn as nn
 
-from mbc_rl.algorithms.graphed_update import GraphedUpdate, portable_state
+from mbc_rl.algorithms.graphed_update import GraphedUpdate, portable_state, run_step
 from mbc_rl.algorithms.perception_gate import gated_action_penalty
 from mbc_rl.algorithms.roa_ppo import ppo_terms, run_update
 from mbc_rl.optim import make_optimizer
@@ -78,6 +78,4 @@ class PerceptivePPO(PPO):
         return portable_state(super().save())
 
     def update(self) -> dict[str, float]:
-        if self.graphed is None:
-            return run_update(self, self._ppo_step)
-        return run_update(self, lambda batch: self.graphed.run("ppo", self._ppo_step, batch, [self.optimizer]))
+        return run_update(self, lambda batch: run_step(self.graphed, "ppo", self._ppo_step, batch, self.optimizer))

@@ -22,7 +22,7 @@ from typing import Callable
 import torch
 import torch.nn as nn
 
-from mbc_rl.algorithms.graphed_update import GraphedUpdate, portable_state, set_learning_rate
+from mbc_rl.algorithms.graphed_update import GraphedUpdate, portable_state, run_step, set_learning_rate
 from mbc_rl.distributed import all_reduce_mean, average_gradients, broadcast_float
 from mbc_rl.modules.roa_actor import RoaActor
 from mbc_rl.optim import make_optimizer
@@ -205,20 +205,16 @@ class RoaPPO(PPO):
     # --- update ------------------------------------------------------------------------------------------------
     def update(self) -> dict[str, float]:
         def step(batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
+            g = self.graphed
             if self.history_iteration:
-                losses = self._run("history_encoder", self._history_encoder_step, batch, self.history_encoder_optimizer)
+                losses = run_step(g, "history_encoder", self._history_encoder_step, batch,
+                                  self.history_encoder_optimizer)
             else:
-                losses = self._run("ppo", self._ppo_step, batch, self.optimizer)
-            estimator = self._run("estimator", self._estimator_step, batch, self.estimator_optimizer)
+                losses = run_step(g, "ppo", self._ppo_step, batch, self.optimizer)
+            estimator = run_step(g, "estimator", self._estimator_step, batch, self.estimator_optimizer)
             return {**losses, "estimator": estimator}
 
         return run_update(self, step)
-
-    def _run(self, name: str, step: Callable, batch: RolloutStorage.Batch, optimizer: torch.optim.Optimizer):
-        """`step(batch)`, or its CUDA-graph replay (`graphed`, set by the runner for runner.cuda_graph_update)."""
-        if self.graphed is None:
-            return step(batch)
-        return self.graphed.run(name, step, batch, [optimizer])
 
     def ppo_losses(self, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
         """Every term of the PPO-iteration loss on one minibatch, with `total` (adapts the KL learning rate)."""
