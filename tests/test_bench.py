@@ -1,4 +1,4 @@
-"""The benchmark (mbc_rl/bench.py): `--quick` on the CPU runs end to end and reports every field with sane values,
+"""The benchmark (mbc_rl/bench/): `--quick` on the CPU runs end to end and reports every field with sane values,
 leaves no files behind, and the host-sync audit flags exactly the ops that make a CUDA host wait."""
 
 from __future__ import annotations
