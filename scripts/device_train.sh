@@ -3,7 +3,8 @@
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the stage-2 training bench (BENCH=1).
 # CHECK=1 runs the CUDA-graph tests first. TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
-# ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
+# ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own). STAGE1_CKPT: stage 2 starts from this file
+# (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
 # checkpoint of the last stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console
@@ -28,6 +29,7 @@ for kv in ${TRAIN_SET:-}; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET=
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
 [ "$S1" -gt 0 ] && timeout "$S1" python train.py --stage 1 "${train[@]}" "${resume[@]}" > "$RES/train_stage1.log" 2>&1
 resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
+[ -n "${STAGE1_CKPT:-}" ] && [ "${RESUME2:-0}" != 1 ] && resume2=(--stage1-checkpoint "$STAGE1_CKPT")  # e.g. the shipped stage1.pt
 [ "$S2" -gt 0 ] && timeout "$S2" python train.py --stage 2 "${train[@]}" "${resume2[@]}" > "$RES/train_stage2.log" 2>&1
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
