@@ -2,7 +2,8 @@
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the stage-2 training bench (BENCH=1).
-# CHECK=1 runs the CUDA-graph tests first. TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
+# CHECK=1 runs the CUDA-graph tests first (GRAPH=auto: then trains with graphed updates if they pass; BENCH=first
+# benches before training). TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
 # ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own). STAGE1_CKPT: stage 2 starts from this file
 # (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
@@ -18,14 +19,23 @@
 set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
 OUT=${OUT:-out}; RES="$OUT/results"; mkdir -p "$RES" "$LOG"
+TRAIN_SET=${TRAIN_SET:-}
 if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eager): results/check.log
-  python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; tail -n 3 "$RES/check.log"
+  python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
+  tail -n 3 "$RES/check.log"
+  # GRAPH=auto: train with CUDA-graph updates only where this card just showed they match the eager ones
+  [ "$checked" = 0 ] && [ "${GRAPH:-}" = auto ] && [ "$DEV" != cpu ] && TRAIN_SET="$TRAIN_SET runner.cuda_graph_update=true"
 fi
+bench() {  # the stage-2 training bench (BENCH=1: after training, BENCH=first: before it, so a cut call keeps it)
+  python -m mbc_rl.bench --device "$DEV" --tasks --train-stages 2 --out "$RES/bench_stage2.json" ${BENCH_ARGS:-} \
+    > "$RES/bench_stage2.md" 2> "$RES/bench_stage2.err"; tail -n 12 "$RES/bench_stage2.md"
+}
+[ "${BENCH:-0}" = first ] && bench
 resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
 [ -n "${INIT_WEIGHTS:-}" ] && [ "${RESUME:-0}" != 1 ] && resume=(--init-weights "$INIT_WEIGHTS")  # e.g. the shipped stage1.pt
 train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
        --train-set runner.save_interval="$SAVE")
-for kv in ${TRAIN_SET:-}; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="runner.cuda_graph_update=true"
+for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="runner.cuda_graph_update=true"
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
 [ "$S1" -gt 0 ] && timeout "$S1" python train.py --stage 1 "${train[@]}" "${resume[@]}" > "$RES/train_stage1.log" 2>&1
 resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
@@ -65,10 +75,7 @@ if [ "${EVAL:-0}" = 1 ]; then
     echo "EVAL=1: no stage-2 checkpoint under $LOG/go2_mbc_stage2" | tee "$RES/eval.log"
   fi
 fi
-if [ "${BENCH:-0}" = 1 ]; then
-  python -m mbc_rl.bench --device "$DEV" --tasks --train-stages 2 --out "$RES/bench_stage2.json" ${BENCH_ARGS:-} \
-    > "$RES/bench_stage2.md" 2> "$RES/bench_stage2.err"
-fi
+[ "${BENCH:-0}" = 1 ] && bench
 tar czf "$OUT/results.tgz" -C "$OUT" results && rm -rf "$RES"
 for log in train_stage1 train_stage2; do  # the last progress line of each stage trained
   tar xzf "$OUT/results.tgz" -O "results/$log.log" 2>/dev/null | grep '^\[it' | tail -n 1
