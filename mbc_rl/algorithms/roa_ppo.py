@@ -279,10 +279,6 @@ class RoaPPO(PPO):
         # Only what PPO's Adam steps: the estimator and history encoder keep stale gradients of their own steps
         self.average_gradients(chain(self.actor.policy_parameters(), self.critic.parameters()))
 
-    def _adapt_learning_rate(self, old_params: tuple[torch.Tensor, ...], new_params: tuple[torch.Tensor, ...]) -> None:
-        with torch.no_grad():
-            adapt_learning_rate(self, self.actor.get_kl_divergence(old_params, new_params).mean())
-
     # --- checkpoint --------------------------------------------------------------------------------------------
     def save(self) -> dict:
         saved = super().save()
