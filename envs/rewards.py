@@ -120,17 +120,21 @@ class RewardManager:
         missing = [n for n in self.scales if f"_reward_{n}" not in globals()]
         if missing:
             raise KeyError(f"reward weights without a _reward_<name> function: {missing}")
+        if not self.scales:
+            raise ValueError("every reward weight is zero (fix: give at least one term of RewardCfg.scales a weight)")
         self.functions = {n: globals()[f"_reward_{n}"] for n in self.scales}
-        self.episode_sums = {n: torch.zeros(num_envs, device=device) for n in self.scales}
-        self.finished_sums = {n: torch.zeros((), device=device) for n in self.scales}
+        # one [N, K] running sum and one [K] total (dicts of views by name): a few ops per step, not a few per term
+        self._scale_vec = torch.tensor(list(self.scales.values()), device=device)
+        self._sums = torch.zeros(num_envs, len(self.scales), device=device)
+        self._finished = torch.zeros(len(self.scales), device=device)
+        self.episode_sums = {n: self._sums[:, k] for k, n in enumerate(self.scales)}
+        self.finished_sums = {n: self._finished[k] for k, n in enumerate(self.scales)}
         self.finished_count = torch.zeros((), device=device)
 
     def compute(self, s: RewardState) -> torch.Tensor:
-        total = torch.zeros(s.actions.shape[0], device=s.actions.device)
-        for name, fn in self.functions.items():
-            term = fn(s, self.cfg) * self.scales[name]
-            total += term
-            self.episode_sums[name] += term
+        terms = torch.stack([fn(s, self.cfg) for fn in self.functions.values()], dim=1) * self._scale_vec
+        self._sums += terms
+        total = terms.sum(dim=1)
         if self.cfg.only_positive_rewards:
             total.clamp_(min=0.0)
         return total
@@ -138,16 +142,15 @@ class RewardManager:
     def finish_episodes(self, done: torch.Tensor) -> None:
         """Move the running sums of the envs where `done` [N] is set into the finished-episode totals."""
         d = done.float()
-        for name, sums in self.episode_sums.items():
-            self.finished_sums[name] += torch.sum(sums * d)
-            sums.mul_(1.0 - d)
+        self._finished += (self._sums * d[:, None]).sum(dim=0)
+        self._sums.mul_(1.0 - d[:, None])
         self.finished_count += d.sum()
 
     def episode_log(self, episode_length_s: float) -> dict[str, torch.Tensor]:
         """Mean per-second episode sums over the episodes finished since the last call (device tensors)."""
         count = self.finished_count.clamp(min=1.0)
-        log = {f"/Episode_Reward/{n}": total / count / episode_length_s for n, total in self.finished_sums.items()}
-        for total in self.finished_sums.values():
-            total.zero_()
+        means = self._finished / count / episode_length_s
+        log = {f"/Episode_Reward/{n}": means[k] for k, n in enumerate(self.scales)}
+        self._finished.zero_()
         self.finished_count.zero_()
         return log
