@@ -98,6 +98,13 @@ def test_hot_path_audit(quick, stage):
         assert site["category"] in (*SPLIT_ORDER, "runner") and ":" in site["site"] and site["op"] and site["kind"]
     counted = sum(s["count"] for s in hot["sync_sites"] if s["phase"] == "collection")
     assert counted == pytest.approx(sum(c["host_syncs"] for c in per_step.values()), abs=0.05)
+    for phase, per_phase in (("collection", per_step), ("learning", hot["per_iteration_learning"])):
+        sites = [s for s in hot["op_sites"] if s["phase"] == phase]
+        assert 0 < len(sites) <= 12 and all(s["torch_ops"] > 0 and " (" in s["site"] for s in sites)
+        assert [s["torch_ops"] for s in sites] == sorted((s["torch_ops"] for s in sites), reverse=True)
+        assert sum(s["torch_ops"] for s in sites) <= sum(c["torch_ops"] for c in per_phase.values()) + 0.05
+    collection = {s["site"].split(" (")[0] for s in hot["op_sites"] if s["phase"] == "collection"}
+    assert any(site.startswith("envs/") for site in collection), collection  # the env's own code, by file
 
 
 def test_targets(quick):

@@ -119,6 +119,12 @@ def markdown(result: dict) -> str:
                           "|---:|---|---|---|"]
                 lines += [f"| {s['count']:g} | {s['category']} | {s['op']} | {s['site']} |" for s in sites]
                 lines.append("")
+            op_sites = r.get("hot_path", {}).get("op_sites", [])
+            if op_sites:
+                lines += [f"{name}: where the torch ops come from (collection: per env step, learning: per iteration)",
+                          "", "| phase | torch ops | site |", "|---|---:|---|"]
+                lines += [f"| {s['phase']} | {s['torch_ops']:g} | {s['site']} |" for s in op_sites]
+                lines.append("")
     lines += ["| target | value | pass |", "|---|---:|---|"]
     lines += [f"| {t['name']} | {_fmt(t['value'])} | {_fmt(t['pass'])} |" for t in result["targets"]]
     return "\n".join(lines)

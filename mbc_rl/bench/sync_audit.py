@@ -5,6 +5,7 @@ small op and one reset_data call."""
 from __future__ import annotations
 
 import contextlib
+import functools
 import sys
 import time
 from collections import defaultdict
@@ -31,6 +32,7 @@ INDEXING = _packets("index", "index_put", "index_put_", "_index_put_impl_")
 SCALAR_CONSUMERS = INDEXING | COPIES | _packets("fill_")  # ops that take a lifted 0-dim value (`x[idx] = 0`)
 _SKIP_DIRS = tuple(str(Path(m.__file__).resolve().parent) for m in (torch,))
 _OPTIM_DIR = str(Path(torch.optim.__file__).resolve().parent)
+TOP_OP_SITES = 12  # rows per phase in the report's op_sites
 _THIS = str(Path(__file__).resolve().parent)  # the bench package: a frame in any of its files is the bench's own
 
 
@@ -38,6 +40,7 @@ def _is_bench(filename: str) -> bool:
     return str(Path(filename).parent) == _THIS
 
 
+@functools.lru_cache(maxsize=None)  # one lookup per file: the audit asks for every torch op
 def _where(path: str) -> str:
     p = Path(path)
     with contextlib.suppress(ValueError):
@@ -46,13 +49,25 @@ def _where(path: str) -> str:
     return str(Path(*parts[parts.index("site-packages") + 1:])) if "site-packages" in parts else path
 
 
-def _call_site() -> str:
-    """`file:line (function)` of the innermost frame outside torch and the bench package, and its caller in the repo
-    when the site is a library (tensordict, rsl_rl)."""
-    frame = sys._getframe(2)
+def _innermost_frame(depth: int):
+    """The innermost frame outside torch and the bench package, `depth` frames above the caller's."""
+    frame = sys._getframe(depth + 1)
     while frame is not None and (frame.f_code.co_filename.startswith(_SKIP_DIRS)
                                  or _is_bench(frame.f_code.co_filename)):
         frame = frame.f_back
+    return frame
+
+
+def _op_site() -> str:
+    """`file (function)` of the code that issued a torch op (backward's ops: the function that called backward)."""
+    frame = _innermost_frame(2)
+    return "?" if frame is None else f"{_where(frame.f_code.co_filename)} ({frame.f_code.co_name})"
+
+
+def _call_site() -> str:
+    """`file:line (function)` of the innermost frame outside torch and the bench package, and its caller in the repo
+    when the site is a library (tensordict, rsl_rl)."""
+    frame = _innermost_frame(2)
     if frame is None:
         return "?"
     site = f"{_where(frame.f_code.co_filename)}:{frame.f_lineno} ({frame.f_code.co_name})"
@@ -92,6 +107,7 @@ class SyncAudit(TorchDispatchMode):
         self.phase = "collection"
         self.categories: list[str] = []
         self.ops: dict[tuple[str, str], int] = defaultdict(int)
+        self.op_sites: dict[tuple[str, str], int] = defaultdict(int)  # (phase, file (function)) -> torch ops
         self.syncs: dict[tuple[str, str, str, str, str], int] = defaultdict(int)
         self.warp_launches: dict[tuple[str, str], int] = defaultdict(int)
         self._pending: tuple[tuple, torch.Tensor] | None = None
@@ -141,6 +157,7 @@ class SyncAudit(TorchDispatchMode):
         out = func(*args, **kwargs)
         key = (self.phase, self.category)
         self.ops[key] += 1
+        self.op_sites[(self.phase, _op_site())] += 1
         kind = self._sync_kind(func, args, kwargs)
         if kind is not None:
             record = (self.phase, self.category, _call_site(), str(func.overloadpacket.__name__), kind)
@@ -216,8 +233,13 @@ class SyncAudit(TorchDispatchMode):
                   "count": round(n / per[phase], 3), "per": "env step" if phase == "collection" else "iteration"}
                  for (phase, category, site, op, kind), n in self.syncs.items()]
         sites.sort(key=lambda s: (s["phase"] != "collection", -s["count"]))
+        # where the host's torch ops come from: the functions that issue the most, per env step / per iteration
+        top = {phase: sorted(((n, site) for (p, site), n in self.op_sites.items() if p == phase), reverse=True)
+               for phase in per}
+        op_sites = [{"phase": phase, "site": site, "torch_ops": round(n / per[phase], 2)}
+                    for phase in per for n, site in top[phase][:TOP_OP_SITES]]
         return {"per_env_step": counts["collection"], "per_iteration_learning": counts["learning"],
-                "sync_sites": sites}
+                "sync_sites": sites, "op_sites": op_sites}
 
 
 def host_costs(runner, device: torch.device) -> dict[str, float]:
