@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
-# protocols on the newest stage-2 checkpoint (EVAL=1) and the stage-2 training bench (BENCH=1).
-# CHECK=1 runs the CUDA-graph tests first (GRAPH=auto: then trains with graphed updates if they pass; BENCH=first
-# benches before training). TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
+# protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
+# CHECK=1 runs the CUDA-graph tests first (GRAPH=auto: then trains with graphed updates if they pass, and the bench
+# runs graphed and eager; BENCH=first benches before training). TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
 # ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own). STAGE1_CKPT: stage 2 starts from this file
 # (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
@@ -24,11 +24,18 @@ if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eage
   python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
   tail -n 3 "$RES/check.log"
   # GRAPH=auto: train with CUDA-graph updates only where this card just showed they match the eager ones
-  [ "$checked" = 0 ] && [ "${GRAPH:-}" = auto ] && [ "$DEV" != cpu ] && TRAIN_SET="$TRAIN_SET runner.cuda_graph_update=true"
+  [ "$checked" = 0 ] && [ "${GRAPH:-}" = auto ] && [ "$DEV" != cpu ] && graphed=1 \
+    && TRAIN_SET="$TRAIN_SET runner.cuda_graph_update=true"
 fi
-bench() {  # the stage-2 training bench (BENCH=1: after training, BENCH=first: before it, so a cut call keeps it)
-  python -m mbc_rl.bench --device "$DEV" --tasks --train-stages 2 --out "$RES/bench_stage2.json" ${BENCH_ARGS:-} \
-    > "$RES/bench_stage2.md" 2> "$RES/bench_stage2.err"; tail -n 12 "$RES/bench_stage2.md"
+bench_one() {  # bench_one NAME [--train-set ...]: results/NAME.{json,md,err}
+  local name=$1; shift
+  python -m mbc_rl.bench --device "$DEV" --tasks --train-stages ${BENCH_STAGES:-2} --out "$RES/$name.json" \
+    ${BENCH_ARGS:-} "$@" > "$RES/$name.md" 2> "$RES/$name.err"; tail -n 12 "$RES/$name.md"
+}
+bench() {  # the training bench (BENCH=1: after training, BENCH=first: before it, so a cut call keeps it); with
+  # graphed updates in use, the eager baseline too, on the same card
+  bench_one bench_train
+  [ "${graphed:-0}" = 1 ] && bench_one bench_train_graphed --warmup-iterations 2 --train-set runner.cuda_graph_update=true
 }
 [ "${BENCH:-0}" = first ] && bench
 resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
