@@ -126,3 +126,26 @@ def test_unknown_reward_name_is_an_error():
     cfg.scales = Scales()
     with pytest.raises(KeyError, match="no_such_term"):
         R.RewardManager(cfg, 0.02, 1, torch.device("cpu"))
+
+
+def test_all_zero_weights_are_an_error():
+    cfg = RewardCfg()
+    for name in vars(cfg.scales):
+        setattr(cfg.scales, name, 0.0)
+    with pytest.raises(ValueError, match="every reward weight is zero"):
+        R.RewardManager(cfg, 0.02, 1, torch.device("cpu"))
+
+
+def test_episode_sums_follow_each_env_across_episodes():
+    mgr = R.RewardManager(RewardCfg(), dt=0.02, num_envs=2, device=torch.device("cpu"))
+    s = make_state(terminated=torch.tensor([False, False]))  # the same state for both envs: the same terms
+    for _ in range(4):
+        mgr.compute(s)
+    one_step = {name: sums[1].item() / 4 for name, sums in mgr.episode_sums.items()}
+    mgr.finish_episodes(torch.tensor([False, True]))  # env 1's 4 steps move to the totals, env 0 keeps running
+    assert mgr.finished_count.item() == 1.0
+    for name, sums in mgr.episode_sums.items():
+        assert sums[1] == 0.0 and sums[0].item() == pytest.approx(mgr.finished_sums[name].item(), rel=1e-6)
+        assert mgr.finished_sums[name].item() == pytest.approx(4 * one_step[name], rel=1e-6)
+        expected = (getattr(R, f"_reward_{name}")(s, mgr.cfg)[1] * mgr.scales[name]).item()
+        assert one_step[name] == pytest.approx(expected, rel=1e-5, abs=1e-9)
