@@ -3,9 +3,9 @@
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
 # CHECK=1 runs the CUDA-graph tests first (GRAPH=auto: then trains with graphed updates if they pass, and the bench
-# runs graphed and eager; BENCH=first benches before training). TRAIN_SET="KEY=VALUE ..." adds --train-set overrides to both stages,
-# ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own). STAGE1_CKPT: stage 2 starts from this file
-# (default: the newest stage-1 run under LOG_DIR).
+# runs graphed and eager; BENCH=first benches before training). TRAIN_SET="KEY=VALUE ..." adds --train-set
+# overrides to both stages, ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
+# STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
 # checkpoint of the last stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console
