@@ -8,8 +8,9 @@
 # STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
-# checkpoint of the last stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console
-# logs, TensorBoard events, eval and bench JSON/Markdown).
+# checkpoint of each stage trained (<exp>.pt, resumable; in parts when over 16 MB; refreshed every SNAPSHOT_S = 60 s
+# while the stage trains, so a call cut short keeps it), and results.tgz (console logs, TensorBoard events, eval and
+# bench JSON/Markdown).
 #   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=300 S2=240 GIT_COMMIT=<local HEAD, written out> \
 #     bash scripts/device_train.sh                                    # continue the shipped stage 1, then stage 2
 #   S2=0 EVAL=1 BENCH=1 bash scripts/device_train.sh                  # evaluate and bench the newest runs only
@@ -44,31 +45,38 @@ train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --
        --train-set runner.save_interval="$SAVE")
 for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="runner.cuda_graph_update=true"
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
-[ "$S1" -gt 0 ] && timeout "$S1" python train.py --stage 1 "${train[@]}" "${resume[@]}" > "$RES/train_stage1.log" 2>&1
+newest_ckpt() { local run; run=$(ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
+full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resumable) into $OUT as <EXP>.pt; over the
+  # 16 MB return limit (stage 2 is ~18 MB) in 15 MB parts: `cat <EXP>.pt.part_* > model_<k>.pt` puts it back together
+  local ckpt tmp; ckpt=$(newest_ckpt "$1"); [ -n "$ckpt" ] || return 0
+  tmp=$(mktemp -d)
+  if [ "$(stat -c %s "$ckpt")" -lt 16000000 ]; then cp "$ckpt" "$tmp/$1.pt"; else split -b 15000000 "$ckpt" "$tmp/$1.pt.part_"; fi
+  rm -f "$OUT/$1.pt" "$OUT/$1.pt.part_"*; mv "$tmp"/* "$OUT/"; rmdir "$tmp"
+}
+train_stage() {  # train_stage K EXP SECONDS ARGS...: a call cut short (time limit, machine taken back) still
+  # returns the newest checkpoint: it is copied into $OUT every SNAPSHOT_S seconds while the stage trains
+  local k=$1 exp=$2 secs=$3 snap; shift 3
+  ( while sleep "${SNAPSHOT_S:-60}"; do full_ckpt "$exp"; done ) & snap=$!
+  timeout "$secs" python train.py --stage "$k" "$@" > "$RES/train_stage$k.log" 2>&1
+  kill "$snap" 2>/dev/null; wait "$snap" 2>/dev/null
+  full_ckpt "$exp"
+}
+[ "$S1" -gt 0 ] && train_stage 1 go2_mbc "$S1" "${train[@]}" "${resume[@]}"
 resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
 [ -n "${STAGE1_CKPT:-}" ] && [ "${RESUME2:-0}" != 1 ] && resume2=(--stage1-checkpoint "$STAGE1_CKPT")  # e.g. the shipped stage1.pt
-[ "$S2" -gt 0 ] && timeout "$S2" python train.py --stage 2 "${train[@]}" "${resume2[@]}" > "$RES/train_stage2.log" 2>&1
+[ "$S2" -gt 0 ] && train_stage 2 go2_mbc_stage2 "$S2" "${train[@]}" "${resume2[@]}"
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
-newest_ckpt() { local run; run=$(ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
-last_trained=""
 stage=0
 for exp in go2_mbc go2_mbc_stage2; do
   stage=$((stage + 1))
   secs=S$stage; [ "${!secs}" -gt 0 ] || continue  # package only what this call trained
   ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] || continue
-  last_trained=$ckpt; last_exp=$exp
   python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" \
     && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
   tar czf "$RES/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$(dirname "$ckpt")")"
 done
-# the full checkpoint (optimizers: resumable) of the last stage trained; over the 16 MB return limit (stage 2 is
-# ~18 MB) in 15 MB parts: `cat <exp>.pt.part_* > model_<k>.pt` puts it back together
-if [ -n "$last_trained" ]; then
-  if [ "$(stat -c %s "$last_trained")" -lt 16000000 ]; then cp "$last_trained" "$OUT/$last_exp.pt"
-  else split -b 15000000 "$last_trained" "$OUT/$last_exp.pt.part_"; fi
-fi
 [ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
 
 if [ "${EVAL:-0}" = 1 ]; then
