@@ -169,6 +169,7 @@ class LeggedEnv(VecEnv):
         if self._step_count % self.cfg.episode_log_interval == 0:
             self.extras["log"].update(self.rewards.episode_log(self.cfg.termination.episode_length_s))
             self.extras["log"].update({f"/Curriculum/{k}": v for k, v in self.curriculum.take_move_shares().items()})
+            self.extras["log"].update({f"/Curriculum/level_{k}": v for k, v in self.curriculum.mean_level_by_type().items()})
         self.extras["log"]["/Curriculum/terrain_level"] = self.curriculum.mean_level()
         self.extras["log"]["/Faults/nan_resets"] = self.nan_resets.float()
         self.extras["log"]["/Faults/unstable_resets"] = self.unstable_resets.float()

@@ -288,6 +288,13 @@ class TerrainCurriculum:
         # types spread evenly over the envs (legged_gym)
         self.cols = torch.div(torch.arange(num_envs, device=self.device) * self.num_cols, num_envs, rounding_mode="floor")
         self.moves = torch.zeros(3, device=self.device)  # episodes ended, promoted, demoted since `take_move_shares`
+        # which type each env trains on, one-hot [N, K] over the K types in the grid (per-type mean levels)
+        col_types = terrain.tile_type_ids[0]
+        self.type_names = [TERRAIN_TYPES[i] for i in sorted(set(col_types.tolist()))]
+        env_type = torch.as_tensor(col_types, device=self.device)[self.cols]
+        type_ids = torch.tensor([TYPE_IDS[n] for n in self.type_names], device=self.device)
+        self._type_onehot = (env_type[:, None] == type_ids[None, :]).float()
+        self._type_counts = self._type_onehot.sum(dim=0).clamp(min=1.0)
 
     def _randint(self, high: int, n: int) -> torch.Tensor:
         return torch.randint(0, high, (n,), device=self.device, generator=self.generator)
@@ -332,6 +339,11 @@ class TerrainCurriculum:
 
     def mean_level(self) -> torch.Tensor:
         return self.levels.float().mean()
+
+    def mean_level_by_type(self) -> dict[str, torch.Tensor]:
+        """Mean level of the envs on each terrain type (device scalars): the mean hides a type that lags."""
+        means = (self.levels.float() @ self._type_onehot) / self._type_counts
+        return dict(zip(self.type_names, means.unbind()))
 
 
 def draw(terrain: Terrain, out: str, footprint_xy: np.ndarray | None = None, zoom: tuple[int, int] | None = None, max_px: int = 800) -> None:

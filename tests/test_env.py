@@ -128,6 +128,7 @@ def test_termination_rules():
     while env._step_count % env.cfg.episode_log_interval != 0:
         _, _, _, extras = env.step(torch.zeros(3, 12))
     assert extras["log"]["/Episode_Reward/termination"].item() < 0
+    assert extras["log"]["/Curriculum/level_flat"].item() == env.curriculum.mean_level().item()  # one type here
 
 
 def test_random_actions_no_nan_on_stage2_terrain():

@@ -302,6 +302,20 @@ def test_curriculum_past_the_top_is_random(curriculum):
     assert cur.mean_level().item() == pytest.approx(cur.levels.float().mean().item())
 
 
+def test_curriculum_mean_level_by_type_follows_each_types_envs(curriculum):
+    cur = curriculum
+    names = cur.terrain.tile_names[0]
+    env_type = [names[c] for c in cur.cols.tolist()]
+    cur.levels[:] = torch.tensor([TERRAIN_TYPES.index(t) % cur.num_rows for t in env_type])  # level = f(type)
+    cur.levels[0] = (cur.levels[0] + 1) % cur.num_rows  # one env off its type's level moves only its type's mean
+    by_type = cur.mean_level_by_type()
+    assert sorted(by_type) == sorted(set(env_type))
+    for name, mean in by_type.items():
+        expected = torch.tensor([float(lv) for lv, t in zip(cur.levels.tolist(), env_type) if t == name]).mean()
+        assert mean.item() == pytest.approx(expected.item())
+    assert by_type[env_type[0]].item() != pytest.approx(TERRAIN_TYPES.index(env_type[0]) % cur.num_rows)
+
+
 def test_curriculum_off_keeps_levels():
     t = Terrain(tc.gap(0.3, num_rows=3, num_cols=2))
     cur = TerrainCurriculum(t, 50, "cpu", generator=torch.Generator().manual_seed(0))
