@@ -60,12 +60,18 @@ def linear_ramp(it: int, start_it: int, num_its: int, start_value: float, end_va
     return start_value + fraction * (end_value - start_value)
 
 
+def fit_distribution(actor: torch.nn.Module, obs) -> None:
+    """The actor's action distribution at `obs`, as `actor(obs, stochastic_output=True)` leaves it, without the
+    sample it draws: the update never uses it, and a CUDA graph cannot capture that draw (H100, session 6)."""
+    actor.distribution.update(actor.mlp(actor.get_latent(obs)))
+
+
 def ppo_terms(alg: PPO, batch: RolloutStorage.Batch) -> dict[str, torch.Tensor]:
     """rsl-rl PPO's minibatch terms for any `alg` (shared by both stages' agents): clipped surrogate, (clipped) value
     loss, entropy, and the actor's mean action (for action penalties). Adapts a KL-adaptive learning rate first
     (under a CUDA graph, on the device: a graph cannot read the KL on the host)."""
     obs = batch.observations
-    alg.actor(obs, stochastic_output=True)
+    fit_distribution(alg.actor, obs)
     log_prob = alg.actor.get_output_log_prob(batch.actions)
     values = alg.critic(obs)
     entropy = alg.actor.output_entropy.mean()
