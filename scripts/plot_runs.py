@@ -14,6 +14,7 @@ PANELS = [
     ("Train/mean_reward", "mean episode reward"),
     ("Train/mean_episode_length", "mean episode length (steps)"),
     ("/Curriculum/terrain_level", "mean terrain level"),
+    ("/Curriculum/level_stairs_up", "mean level, up-stairs tiles (0.13 m = 7.6)"),
     ("/Episode_Reward/tracking_lin_vel", "lin. velocity tracking (per s)"),
     ("Gate/rate", "VAE gate rate (fraction E <= tau)"),
     ("Perf/total_fps", "env steps / s"),
@@ -30,7 +31,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     args = p.parse_args()
     labels = args.labels or args.runs
-    fig, axes = plt.subplots(3, 3, figsize=(13, 9.5))
+    fig, axes = plt.subplots(3, 4, figsize=(17, 9.5))
     for i, (run, label) in enumerate(zip(args.runs, labels)):
         ea = EventAccumulator(run, size_guidance={"scalars": 0})
         ea.Reload()
@@ -43,6 +44,8 @@ def main() -> None:
     for ax in axes.flat:
         ax.set_xlabel("iteration", fontsize=8)
         ax.grid(alpha=0.3)
+    for ax in axes.flat[len(PANELS):]:
+        ax.axis("off")
     for i, label in enumerate(labels):
         axes.flat[0].plot([], [], color=f"C{i}", label=label)
     axes.flat[0].legend(fontsize=8)
