@@ -22,12 +22,20 @@ HOST_READS = {torch.ops.aten._local_scalar_dense.default, torch.ops.aten.nonzero
               torch.ops.aten.masked_select.default, torch.ops.aten._unique2.default}
 
 
+# random draws: the H100 refused to capture the sample rsl-rl's actor(obs, stochastic_output=True) draws (session 6)
+RANDOM_OPS = {"normal", "normal_", "uniform_", "bernoulli", "bernoulli_", "rand", "randn", "randint", "randperm",
+              "multinomial", "exponential_", "random_"}
+
+
 class NoHostReads(TorchDispatchMode):
-    """Fails on any op that makes the host wait for the device: such an op cannot be inside a CUDA graph."""
+    """Fails on any op that makes the host wait for the device, or draws random numbers: neither may be inside a
+    CUDA graph of ours."""
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         if func in HOST_READS:
             raise AssertionError(f"host read inside a captured step: {func}")
+        if func.overloadpacket.__name__ in RANDOM_OPS:
+            raise AssertionError(f"random draw inside a captured step: {func}")
         return func(*args, **(kwargs or {}))
 
 
