@@ -8,9 +8,9 @@
 # STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
-# checkpoint of each stage trained (<exp>.pt, resumable; in parts when over 16 MB; refreshed every SNAPSHOT_S = 60 s
-# while the stage trains, so a call cut short keeps it), and results.tgz (console logs, TensorBoard events, eval and
-# bench JSON/Markdown).
+# checkpoint of each stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console logs,
+# TensorBoard events, check, eval and bench JSON/Markdown); both refreshed every SNAPSHOT_S = 60 s while a stage
+# trains, so a call cut short keeps them.
 #   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=300 S2=240 GIT_COMMIT=<local HEAD, written out> \
 #     bash scripts/device_train.sh                                    # continue the shipped stage 1, then stage 2
 #   S2=0 EVAL=1 BENCH=1 bash scripts/device_train.sh                  # evaluate and bench the newest runs only
@@ -19,7 +19,7 @@
 # Shipping writes resources/policies/go2_mbc/ (scripts/ship_policy.py), here as on the device.
 set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
-OUT=${OUT:-out}; RES="$OUT/results"; mkdir -p "$RES" "$LOG"
+OUT=${OUT:-out}; RES=$(mktemp -d)/results; mkdir -p "$RES" "$LOG" "$OUT"  # results/ reaches $OUT as results.tgz
 TRAIN_SET=${TRAIN_SET:-}
 if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eager): results/check.log
   python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
@@ -53,10 +53,18 @@ full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resuma
   if [ "$(stat -c %s "$ckpt")" -lt 16000000 ]; then cp "$ckpt" "$tmp/$1.pt"; else split -b 15000000 "$ckpt" "$tmp/$1.pt.part_"; fi
   rm -f "$OUT/$1.pt" "$OUT/$1.pt.part_"*; mv "$tmp"/* "$OUT/"; rmdir "$tmp"
 }
+pack_results() {  # $OUT/results.tgz: results/ (logs, check, bench, eval) with each stage's newest TensorBoard run
+  local exp run
+  for exp in go2_mbc go2_mbc_stage2; do
+    run=$(ls -d "$LOG/$exp"/*/ 2>/dev/null | sort | tail -1); [ -n "$run" ] || continue
+    tar czf "$RES/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
+  done
+  tar czf "$OUT/results.tgz.tmp" -C "$(dirname "$RES")" results && mv "$OUT/results.tgz.tmp" "$OUT/results.tgz"
+}
 train_stage() {  # train_stage K EXP SECONDS ARGS...: a call cut short (time limit, machine taken back) still
-  # returns the newest checkpoint: it is copied into $OUT every SNAPSHOT_S seconds while the stage trains
+  # returns the newest checkpoint and results.tgz: both are refreshed in $OUT every SNAPSHOT_S seconds of training
   local k=$1 exp=$2 secs=$3 snap; shift 3
-  ( while sleep "${SNAPSHOT_S:-60}"; do full_ckpt "$exp"; done ) & snap=$!
+  ( while sleep "${SNAPSHOT_S:-60}"; do full_ckpt "$exp"; pack_results; done ) & snap=$!
   timeout "$secs" python train.py --stage "$k" "$@" > "$RES/train_stage$k.log" 2>&1
   kill "$snap" 2>/dev/null; wait "$snap" 2>/dev/null
   full_ckpt "$exp"
@@ -75,7 +83,6 @@ for exp in go2_mbc go2_mbc_stage2; do
   ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] || continue
   python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" \
     && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
-  tar czf "$RES/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$(dirname "$ckpt")")"
 done
 [ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
 
@@ -91,8 +98,8 @@ if [ "${EVAL:-0}" = 1 ]; then
   fi
 fi
 [ "${BENCH:-0}" = 1 ] && bench
-tar czf "$OUT/results.tgz" -C "$OUT" results && rm -rf "$RES"
 for log in train_stage1 train_stage2; do  # the last progress line of each stage trained
-  tar xzf "$OUT/results.tgz" -O "results/$log.log" 2>/dev/null | grep '^\[it' | tail -n 1
+  [ -f "$RES/$log.log" ] && grep '^\[it' "$RES/$log.log" | tail -n 1
 done
+pack_results && rm -rf "$(dirname "$RES")"
 ls -la "$OUT"
