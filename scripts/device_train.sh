@@ -45,7 +45,8 @@ train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --
        --train-set runner.save_interval="$SAVE")
 for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="runner.cuda_graph_update=true"
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
-newest_ckpt() { local run; run=$(ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
+newest_run() { ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1; }  # run directories are named by start time
+newest_ckpt() { local run; run=$(newest_run "$1"); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
 full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resumable) into $OUT as <EXP>.pt; over the
   # 16 MB return limit (stage 2 is ~18 MB) in 15 MB parts: `cat <EXP>.pt.part_* > model_<k>.pt` puts it back together
   local ckpt tmp; ckpt=$(newest_ckpt "$1"); [ -n "$ckpt" ] || return 0
@@ -56,7 +57,7 @@ full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resuma
 pack_results() {  # $OUT/results.tgz: results/ (logs, check, bench, eval) with each stage's newest TensorBoard run
   local exp run
   for exp in go2_mbc go2_mbc_stage2; do
-    run=$(ls -d "$LOG/$exp"/*/ 2>/dev/null | sort | tail -1); [ -n "$run" ] || continue
+    run=$(newest_run "$exp"); [ -n "$run" ] || continue
     tar czf "$RES/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
   done
   tar czf "$OUT/results.tgz.tmp" -C "$(dirname "$RES")" results && mv "$OUT/results.tgz.tmp" "$OUT/results.tgz"
