@@ -82,6 +82,9 @@ def summary(traj, drop: int | None) -> dict:
            "falls_total": int((fall <= traj.steps).sum()), "faults": int(traj.reset.any(dim=0).sum()),
            "mean_x_displacement_m": metrics.x_displacement(traj.x, end).mean().item(),
            "mean_forward_speed_mps": traj.forward_speed[1:].mean().item()}
+    if traj.foot_clearance is not None:  # how high the feet swing, from 1 s on: a blind climb needs them over the riser
+        lift = metrics.foot_lift(traj.foot_clearance, end, start=min(int(round(1.0 / traj.dt)), traj.steps))
+        out["foot_lift_m"] = lift.nanmean().item() if not lift.isnan().all() else None
     if drop is None:
         return out
     alive = end > drop  # no fall or fault up to and including the drop step

@@ -106,6 +106,9 @@ class RewardScales:
     feet_stumble: float = -2.0
     termination: float = -5.0
     dof_pos_limits: float = -13.0
+    # (ours, not in the table) legged_gym's swing-time reward: sum over touchdowns of (air time - 0.5 s). 0 keeps the
+    # paper's set; the blind gait it yields lifts its feet 2-4 cm and stalls at ~5 cm steps (DESIGN.md, "Foot lift")
+    feet_air_time: float = 0.0
 
 
 @dataclass
@@ -115,6 +118,8 @@ class RewardCfg:
     soft_dof_pos_limit: float = 0.9  # fraction of the joint range counted as "inside"
     collision_force_threshold: float = 0.1  # N: a base/head contact counts above this
     stumble_ratio: float = 4.0  # |F_hor| > 4 |F_ver| ("Feet Stumble")
+    foot_contact_force: float = 1.0  # N: a foot above this is in contact (feet_air_time; legged_gym)
+    air_time_target: float = 0.5  # s: feet_air_time rewards swings longer than this (legged_gym)
     only_positive_rewards: bool = False
 
 

@@ -99,8 +99,9 @@ class RunnerCfg:
     check_for_nan: bool = False  # (ours) 8 host syncs per step; the env already resets non-finite worlds
     tf32_matmul: bool = True  # (ours) TF32 tensor cores for fp32 matmuls on CUDA: the update is 0.59 of a stage-2
     #                           iteration (DESIGN.md, "Benchmarks"); PPO tolerates TF32's ~1e-3 relative error
-    cuda_graph_update: bool = False  # (ours) replay each minibatch step as a CUDA graph (mbc_rl/algorithms/
-    #                                  graphed_update.py): the update is host-bound; off until measured on the GPU
+    cuda_graph_update: bool = True  # (ours) replay each minibatch step as a CUDA graph (mbc_rl/algorithms/
+    #                                 graphed_update.py) on a single CUDA device: the update is host-bound (1.7x on
+    #                                 the H100, DESIGN.md "Benchmarks"); CPU and multi-GPU runs update eagerly
     actor_obs: list[str] = field(default_factory=lambda: ["proprio", "proprio_history", "privileged", "a_percep"])
     critic_obs: list[str] = field(  # the paper's s_critic = [o_t, v_t, e_t, h_t, a_percep, a_blind]
         default_factory=lambda: ["proprio", "privileged", "heightmap", "a_percep", "a_blind"])

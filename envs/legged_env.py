@@ -76,6 +76,7 @@ class LeggedEnv(VecEnv):
         if self.terrain_geom < 0:
             raise ValueError("the terrain must add a geom named 'terrain' (envs/terrain.py)")
         self.foot_geoms = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_foot") for f in FEET]
+        self.foot_radius = torch.tensor(m.geom_size[self.foot_geoms, 0], dtype=torch.float32, device=self.device)
         adr = {m.sensor(i).name: int(m.sensor_adr[i]) for i in range(m.nsensor)}
         self.foot_force_adr = [adr[f"{f}_foot_force"] for f in FEET]
         self.base_force_adr, self.head_force_adr = adr["base_force"], adr["head_force"]
@@ -109,6 +110,11 @@ class LeggedEnv(VecEnv):
         self._resample_every = max(1, int(round(self.cfg.commands.resampling_time / self.dt)))
         self._push_every = max(1, int(round(self.cfg.randomization.push_interval_s / self.dt)))
         self.extras: dict = {}
+        # swing timers, kept only when feet_air_time is weighted (a few ops per step otherwise spent for nothing)
+        self._track_air_time = "feet_air_time" in self.rewards.scales
+        self.feet_air_time = torch.zeros(n, 4, **f32)
+        self.last_contacts = torch.zeros(n, 4, dtype=torch.bool, device=dev)
+        self.touchdown = torch.zeros(n, 4, dtype=torch.bool, device=dev)
 
     def _init_spaces(self) -> None:
         groups = {k: v.shape[1:] for k, v in self.obs.items()}
@@ -160,7 +166,11 @@ class LeggedEnv(VecEnv):
         self._update_commands()
         self._push_robots()
         self._check_termination()
+        if self._track_air_time:
+            self._update_air_time()
         rewards = self.rewards.compute(self._reward_state())
+        if self._track_air_time:
+            self.feet_air_time.masked_fill_(self.in_contact, 0.0)  # after the reward read the landing swing's time
 
         self.extras = {"time_outs": self.time_out_buf.clone(), "log": {}}
         self.rewards.finish_episodes(self.reset_buf)
@@ -198,6 +208,15 @@ class LeggedEnv(VecEnv):
         self.commands = torch.where(mask[:, None], new, self.commands)
         self.heading_target = torch.where(mask, u(c.heading), self.heading_target)
 
+    def _update_air_time(self) -> None:
+        """legged_gym's swing timers: a contact counts if seen this step or the last (contact sensors flicker on
+        uneven ground); a foot lands when it was in the air and is in contact now."""
+        contact = torch.norm(self.foot_forces, dim=2) > self.cfg.rewards.foot_contact_force
+        self.in_contact = contact | self.last_contacts
+        self.last_contacts = contact
+        self.touchdown = (self.feet_air_time > 0.0) & self.in_contact
+        self.feet_air_time += self.dt
+
     def _push_robots(self) -> None:
         if not self.cfg.randomization.enabled or self.cfg.randomization.push_vel_xy <= 0.0:
             return
@@ -224,6 +243,7 @@ class LeggedEnv(VecEnv):
             actions=self.actions, last_actions=self.last_actions, torques=self.sim.torques,
             last_torques=self.last_torques, foot_forces=self.foot_forces, base_force=self.base_force,
             head_force=self.head_force, terminated=self.terminated, dt=self.dt,
+            touchdown=self.touchdown, air_time=self.feet_air_time,
         )
 
     def _sanitize_faults(self) -> torch.Tensor:
@@ -287,8 +307,9 @@ class LeggedEnv(VecEnv):
         sim.target_prev.copy_(torch.where(m1, joints, sim.target_prev))
         sim.torques.masked_fill_(m1, 0.0)
         sim.sensordata.masked_fill_(m1, 0.0)
-        for buf in (self.actions, self.last_actions, self.last_joint_vel, self.last_torques):
+        for buf in (self.actions, self.last_actions, self.last_joint_vel, self.last_torques, self.feet_air_time):
             buf.masked_fill_(m1, 0.0)
+        self.last_contacts.masked_fill_(m1, False)
         self.episode_length_buf.masked_fill_(mask, 0)  # history is refilled from the first frame
         self._resample_commands(mask)
         self.heightmap_sensor.reset_masked(mask)
@@ -340,3 +361,9 @@ class LeggedEnv(VecEnv):
 
     def world_velocity(self) -> torch.Tensor:
         return quat_rotate(self.base_quat, self.base_lin_vel)
+
+    def foot_clearance(self) -> torch.Tensor:
+        """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift
+        in swing (a blind robot climbs a step only if it lifts its feet above the riser)."""
+        feet = self.sim.geom_xpos[:, self.foot_geoms]
+        return feet[..., 2] - self.foot_radius - self.heightmap_sensor.sampler.heights(feet[..., :2])

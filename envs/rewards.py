@@ -34,6 +34,8 @@ class RewardState:
     head_force: torch.Tensor  # [N, 3]
     terminated: torch.Tensor  # [N] bool, failures only (not time-outs)
     dt: float  # policy step, s
+    touchdown: torch.Tensor | None = None  # [N, 4] bool: the foot lands this step (feet_air_time only)
+    air_time: torch.Tensor | None = None  # [N, 4] s the foot has been in the air, this step included
 
 
 HIP_JOINTS = slice(0, 12, 3)  # FL, FR, RL, RR hips; a slice, not a list: list indexing copies to the device
@@ -98,6 +100,12 @@ def _reward_feet_stumble(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
     horizontal = torch.norm(s.foot_forces[:, :, :2], dim=2)
     vertical = torch.abs(s.foot_forces[:, :, 2])
     return torch.any(horizontal > cfg.stumble_ratio * vertical, dim=1).float()
+
+
+def _reward_feet_air_time(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    # (ours) long swings pay at touchdown, only under a walking command: standing still is not penalised
+    swing = torch.sum((s.air_time - cfg.air_time_target) * s.touchdown.float(), dim=1)
+    return swing * (torch.norm(s.commands[:, :2], dim=1) > 0.1).float()
 
 
 def _reward_termination(s: RewardState, cfg: RewardCfg) -> torch.Tensor:

@@ -59,6 +59,15 @@ def x_displacement(x: torch.Tensor, fail: torch.Tensor) -> torch.Tensor:
     return healthy_until(x, fail) - x[0]
 
 
+def foot_lift(clearance: torch.Tensor, fail: torch.Tensor, start: int) -> torch.Tensor:
+    """[N] mean over the feet of each foot's highest clearance (m) over the samples from `start` (past the spawn's
+    settling) to the first failure; NaN for a robot that failed before `start`."""
+    t = torch.arange(clearance.shape[0], device=clearance.device).view(-1, 1)
+    healthy = (t >= start) & (t < fail.view(1, -1))  # [T + 1, N]
+    peak = clearance.masked_fill(~healthy.unsqueeze(-1), float("-inf")).amax(dim=0).mean(dim=1)
+    return torch.where(healthy.any(dim=0), peak, torch.nan)
+
+
 def reached_before_failure(progress: torch.Tensor, target: float, fail: torch.Tensor) -> torch.Tensor:
     """[N] bool: progress [T + 1, N] reached `target` at an index before the first failure."""
     return first_true(progress >= target) < fail

@@ -97,6 +97,7 @@ class Trajectory:
     familiar: torch.Tensor  # [T, N] bool: E <= tau
     origin: torch.Tensor  # [N, 3] spawn tile centres
     qpos: torch.Tensor | None = None  # [T + 1, nq] of the recorded robot (for the video)
+    foot_clearance: torch.Tensor | None = None  # [T + 1, N, 4] foot sphere bottom above the ground below it (m)
 
     @property
     def steps(self) -> int:
@@ -119,6 +120,7 @@ class _Recorder:
         self.decisions["familiar"] = decision(torch.bool)
         self.record_env = record_env
         self.qpos = torch.zeros(steps + 1, env.sim.qpos.shape[1], device=dev) if record_env is not None else None
+        self.foot_clearance = torch.zeros(steps + 1, n, 4, device=dev)
         self.threshold = env.cfg.rewards.collision_force_threshold
 
     def state(self, t: int, env, obs, reset: torch.Tensor | None = None) -> None:
@@ -133,6 +135,7 @@ class _Recorder:
             s["reset"][t] = reset
         s["heightmap_absmax"][t] = obs["heightmap"].abs().amax(dim=1)
         s["perception"][t] = env.perception.available
+        self.foot_clearance[t] = env.foot_clearance()
         if self.qpos is not None:
             self.qpos[t] = env.sim.qpos[self.record_env]
 
@@ -144,7 +147,8 @@ class _Recorder:
         d["familiar"][t] = step.familiar
 
     def trajectory(self, env) -> Trajectory:
-        return Trajectory(dt=env.dt, **self.states, **self.decisions, origin=env.origins.clone(), qpos=self.qpos)
+        return Trajectory(dt=env.dt, **self.states, **self.decisions, origin=env.origins.clone(), qpos=self.qpos,
+                          foot_clearance=self.foot_clearance)
 
 
 def rollout(env, controller: MbcController, steps: int, drop_step: int | None = None, record_env: int | None = None,

@@ -2,8 +2,9 @@
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
-# CHECK=1 runs the CUDA-graph tests first (GRAPH=auto: then trains with graphed updates if they pass, and the bench
-# runs graphed and eager; BENCH=first benches before training). TRAIN_SET="KEY=VALUE ..." adds --train-set
+# CHECK=1 runs the CUDA-graph tests first (graphed updates are the default on CUDA; if the tests fail on this card,
+# training and the bench run eager). The bench runs the default and the eager baseline; BENCH=first benches before
+# training. TRAIN_SET="KEY=VALUE ..." adds --train-set
 # overrides to both stages, ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
 # STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
@@ -24,26 +25,27 @@ TRAIN_SET=${TRAIN_SET:-}
 if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eager): results/check.log
   python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
   tail -n 3 "$RES/check.log"
-  # GRAPH=auto: train with CUDA-graph updates only where this card just showed they match the eager ones
-  [ "$checked" = 0 ] && [ "${GRAPH:-}" = auto ] && [ "$DEV" != cpu ] && graphed=1 \
-    && TRAIN_SET="$TRAIN_SET runner.cuda_graph_update=true"
+  # CUDA-graph updates (the default) only where this card just showed they match the eager ones
+  [ "$checked" = 0 ] || TRAIN_SET="$TRAIN_SET runner.cuda_graph_update=false"
 fi
 bench_one() {  # bench_one NAME [--train-set ...]: results/NAME.{json,md,err}
   local name=$1; shift
   python -m mbc_rl.bench --device "$DEV" --tasks --train-stages ${BENCH_STAGES:-2} --out "$RES/$name.json" \
     ${BENCH_ARGS:-} "$@" > "$RES/$name.md" 2> "$RES/$name.err"; tail -n 12 "$RES/$name.md"
 }
-bench() {  # the training bench (BENCH=1: after training, BENCH=first: before it, so a cut call keeps it); with
-  # graphed updates in use, the eager baseline too, on the same card
-  bench_one bench_train
-  [ "${graphed:-0}" = 1 ] && bench_one bench_train_graphed --warmup-iterations 2 --train-set runner.cuda_graph_update=true
+bench() {  # the training bench (BENCH=1: after training, BENCH=first: before it, so a cut call keeps it) as trained,
+  # and the eager-update baseline on the same card
+  local kv as_trained=()
+  for kv in $TRAIN_SET; do as_trained+=(--train-set "$kv"); done
+  bench_one bench_train "${as_trained[@]}"
+  [ "$DEV" != cpu ] && bench_one bench_train_eager "${as_trained[@]}" --train-set runner.cuda_graph_update=false
 }
 [ "${BENCH:-0}" = first ] && bench
 resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
 [ -n "${INIT_WEIGHTS:-}" ] && [ "${RESUME:-0}" != 1 ] && resume=(--init-weights "$INIT_WEIGHTS")  # e.g. the shipped stage1.pt
 train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
        --train-set runner.save_interval="$SAVE")
-for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="runner.cuda_graph_update=true"
+for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="percep_policy.max_std=0.3"
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
 newest_run() { ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1; }  # run directories are named by start time
 newest_ckpt() { local run; run=$(newest_run "$1"); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }

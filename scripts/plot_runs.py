@@ -1,4 +1,5 @@
-"""Training curves from TensorBoard event files: `python scripts/plot_runs.py RUN_DIR [RUN_DIR ...] --out PNG`."""
+"""Training curves from TensorBoard event files: `python scripts/plot_runs.py RUN_DIR [RUN_DIR ...] --out PNG`;
+`--levels`: one panel per run with the mean curriculum level of each terrain type (/Curriculum/level_<type>)."""
 
 from __future__ import annotations
 
@@ -24,13 +25,39 @@ PANELS = [
 ]
 
 
+def scalars(run: str) -> dict[str, list]:
+    ea = EventAccumulator(run, size_guidance={"scalars": 0})
+    ea.Reload()
+    return {tag: ea.Scalars(tag) for tag in ea.Tags()["scalars"]}
+
+
+def plot_levels(runs: list[str], labels: list[str], out: str) -> None:
+    """Where the curriculum stalls: a mean over all tiles hides a type that lags."""
+    fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 4.2), squeeze=False)
+    for ax, run, label in zip(axes.flat, runs, labels):
+        for tag, ev in sorted(scalars(run).items()):
+            if tag.startswith("/Curriculum/level_"):
+                ax.plot([e.step for e in ev], [e.value for e in ev], label=tag.removeprefix("/Curriculum/level_"))
+        ax.set_title(label, fontsize=10)
+        ax.set_xlabel("iteration", fontsize=8)
+        ax.set_ylabel("mean level (0-9)", fontsize=8)
+        ax.set_ylim(0, 9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("runs", nargs="+")
     p.add_argument("--labels", nargs="*")
+    p.add_argument("--levels", action="store_true", help="per-type curriculum levels instead of the curves")
     p.add_argument("--out", required=True)
     args = p.parse_args()
     labels = args.labels or args.runs
+    if args.levels:
+        return plot_levels(args.runs, labels, args.out)
     fig, axes = plt.subplots(3, 4, figsize=(17, 9.5))
     for i, (run, label) in enumerate(zip(args.runs, labels)):
         ea = EventAccumulator(run, size_guidance={"scalars": 0})

@@ -226,5 +226,29 @@ def test_go2_rests_on_stair_treads():
     tread = torch.as_tensor(env.terrain.height_at(feet[..., :2].numpy()), dtype=torch.float32)
     radius = 0.022
     assert (feet[..., 2] - radius - tread).min() > -0.01, "a foot sank below the tread"
+    # the env's own clearance reads the same ground (its hfield sampler) and the model's foot radius
+    torch.testing.assert_close(env.foot_clearance(), feet[..., 2] - radius - tread, atol=2e-3, rtol=0)
+    assert env.foot_clearance().abs().max() < 0.01, "a resting foot is on its tread"
     r, p, _ = roll_pitch_yaw(env.base_quat)
     assert r.abs().max() < 0.5 and p.abs().max() < 0.5
+
+
+def test_feet_air_time_times_a_drop_and_pays_its_landings():
+    env = flat_env(4, **{"randomization.push_vel_xy": 0.0, "init_state.base_height": 0.62,
+                         "rewards.scales.feet_air_time": 1.0, "commands.lin_vel_x": (1.0, 1.0)})
+    assert not flat_env(1)._track_air_time  # the paper's reward set keeps no swing timers
+    first_landing = torch.zeros(4, 4)
+    last_down = torch.zeros(4, 4)  # step of each foot's last contact (0: the spawn)
+    expected = torch.zeros(4)
+    for step in range(1, 51):
+        env.step(torch.zeros(4, 12))
+        air = (step - last_down) * env.dt  # in the air since its last contact, this step included
+        expected += ((air - 0.5) * env.touchdown).sum(dim=1) * env.dt
+        first_landing = torch.where(env.touchdown & (first_landing == 0), air, first_landing)
+        last_down = torch.where(env.in_contact, torch.full_like(last_down, step), last_down)
+    # dropped 0.2 m above standing height: every foot first lands after ~0.2 s in the air (the front ones bounce)
+    assert first_landing.min() >= 0.1 and first_landing.max() <= 0.4, first_landing
+    assert env.feet_air_time.abs().max() < 1e-6 and env.in_contact.all(), "a standing robot's feet stay down"
+    # each landing paid its (air time - 0.5 s), times weight x dt
+    torch.testing.assert_close(env.rewards.episode_sums["feet_air_time"], expected, atol=1e-5, rtol=0)
+    assert (expected < 0).all()  # short hops cost: the term wants swings longer than 0.5 s

@@ -125,9 +125,16 @@ def test_a_kl_adaptive_rate_adapts_on_the_device_as_the_eager_rule_on_the_host()
         assert_same_parameters(getattr(eager.alg, name), getattr(static.alg, name), rtol=0, atol=0)
 
 
-def test_graphs_on_a_cpu_run_are_a_clear_error():
+def test_graphs_are_the_default_and_a_cpu_run_updates_eagerly(stage1_path):
+    assert train_cfg(stage=1).runner.cuda_graph_update and train_cfg(stage=2).runner.cuda_graph_update
+    assert stage1_runner(graph=True).alg.graphed is None
+    runner = stage2_runner(stage1_path, graph=True)
+    assert runner.alg.graphed is None and runner.percep_alg.graphed is None
+
+
+def test_a_capture_off_cuda_is_a_clear_error():
     with pytest.raises(ValueError, match="runner.cuda_graph_update=False"):
-        stage1_runner(graph=True)
+        GraphedUpdate("cpu")
 
 
 def test_a_graphed_runs_checkpoint_resumes_without_graphs():

@@ -86,6 +86,19 @@ def test_the_summary_counts_falls_around_the_drop_and_who_kept_walking():
     assert play.summary(traj, None)["falls_total"] == 2 and "falls_after_drop" not in play.summary(traj, None)
 
 
+def test_the_summary_reports_how_high_the_feet_swing_until_a_fall():
+    play = import_play()
+    traj = scripted_trajectory(steps=200, n=2)
+    clearance = torch.zeros(201, 2, 4)
+    clearance[10] = 0.5  # the spawn's settling (before 1 s): not a step
+    clearance[100, :, :2], clearance[120, :, 2:] = 0.04, 0.06  # a trot: two feet at a time
+    clearance[150, 1] = 0.3  # robot 1's flight after its fall at step 140: not a step either
+    traj.foot_clearance, traj.roll[140:, 1] = clearance, 1.5
+    assert play.summary(traj, None)["foot_lift_m"] == pytest.approx(0.05)
+    traj.foot_clearance = None  # a trajectory without feet (older recordings) has no such key
+    assert "foot_lift_m" not in play.summary(traj, None)
+
+
 def test_time_arguments():
     play = import_play()
     assert play.parse_time("5s") == 250 and play.parse_time("250") == 250 and play.parse_time("2.5s") == 125

@@ -149,3 +149,13 @@ def test_episode_sums_follow_each_env_across_episodes():
         assert mgr.finished_sums[name].item() == pytest.approx(4 * one_step[name], rel=1e-6)
         expected = (getattr(R, f"_reward_{name}")(s, mgr.cfg)[1] * mgr.scales[name]).item()
         assert one_step[name] == pytest.approx(expected, rel=1e-5, abs=1e-9)
+
+
+def test_feet_air_time_pays_long_swings_at_touchdown_under_a_walking_command():
+    touchdown = torch.tensor([[True, False, True, False], [True, True, True, True]])
+    air = torch.tensor([[0.7, 0.9, 0.2, 0.0], [0.6, 0.6, 0.6, 0.6]])
+    walk = torch.tensor([[0.5, 0.0, 0.0], [0.05, 0.05, 1.0]])  # robot 1: |v_xy| < 0.1, turning on the spot
+    s = make_state(touchdown=touchdown, air_time=air, commands=walk)
+    # robot 0: (0.7 - 0.5) + (0.2 - 0.5); a foot still in the air (0.9 s) pays nothing yet
+    torch.testing.assert_close(R._reward_feet_air_time(s, CFG), torch.tensor([-0.1, 0.0]))
+    assert RewardCfg().scales.feet_air_time == 0.0  # not in the paper's table: off unless asked for

@@ -21,7 +21,9 @@ from mbc_rl.bench.report import markdown, metadata, targets
 
 QUICK_TERRAIN = {"terrain.num_rows": 2, "terrain.num_cols": 4, "terrain.tile_size": 4.0, "terrain.border_size": 2.0,
                  "terrain.platform_size": 1.5}
-FULL = {"num_envs": [1024, 4096, 8192], "env_steps": 200, "train_envs": 4096, "warmup_iterations": 1,
+# 2 warm-up iterations: iteration 0 is a history-encoder iteration, so the CUDA graph of the blind PPO step is
+# captured in iteration 1 and the timed iterations replay it
+FULL = {"num_envs": [1024, 4096, 8192], "env_steps": 200, "train_envs": 4096, "warmup_iterations": 2,
         "iterations": 5, "profile_iterations": 3, "steps_per_env": None, "threads": None}
 QUICK = {"num_envs": [16, 32], "env_steps": 5, "train_envs": 16, "warmup_iterations": 1, "iterations": 1,
          "profile_iterations": 1, "steps_per_env": 8, "threads": 1}

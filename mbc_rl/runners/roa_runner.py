@@ -173,12 +173,13 @@ class RoaRunner(OnPolicyRunner):
         self.alg.graphed = self.graphed_update()
 
     def graphed_update(self) -> GraphedUpdate | None:
-        """A CUDA-graph holder for one agent's minibatch steps when runner.cuda_graph_update is on (else None)."""
-        if not self.cfg.get("cuda_graph_update", False):
+        """A CUDA-graph holder for one agent's minibatch steps when runner.cuda_graph_update is on and the run is on
+        one CUDA device (else None: eager). Multi-GPU runs stay eager: the gradient all-reduce sits between backward
+        and step, outside any capture."""
+        if not self.cfg.get("cuda_graph_update", False) or self.is_distributed:
             return None
-        if self.is_distributed:  # the gradient all-reduce between backward and step is not captured
-            raise ValueError("runner.cuda_graph_update does not support multi-GPU runs "
-                             "(fix: --train-set runner.cuda_graph_update=False)")
+        if torch.device(self.device).type != "cuda":
+            return None
         return GraphedUpdate(self.device)
 
     def _configure_multi_gpu(self) -> None:
