@@ -2,6 +2,8 @@
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
+# PLAY=1: play.py on flat ground and the protocol's 0.13 m stairs with the newest checkpoint of each stage trained
+# (results/play_stage<k>_<terrain>.json: falls, displacement, foot_lift_m; PLAY_ARGS: play's own).
 # CHECK=1 runs the CUDA-graph tests first (graphed updates are the default on CUDA; if the tests fail on this card,
 # training and the bench run eager). The bench runs the default and the eager baseline; BENCH=first benches before
 # training. TRAIN_SET="KEY=VALUE ..." adds --train-set
@@ -99,6 +101,20 @@ if [ "${EVAL:-0}" = 1 ]; then
   else
     echo "EVAL=1: no stage-2 checkpoint under $LOG/go2_mbc_stage2" | tee "$RES/eval.log"
   fi
+fi
+if [ "${PLAY:-0}" = 1 ]; then  # how the new weights walk, and how high they lift their feet (DESIGN.md, "Foot lift")
+  stage=0
+  for exp in go2_mbc go2_mbc_stage2; do
+    stage=$((stage + 1)); secs=S$stage; [ "${!secs}" -gt 0 ] || continue
+    ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] || continue
+    for terrain in flat stairs; do
+      python play.py --checkpoint "$ckpt" --terrain "$terrain" --device "$DEV" --num-envs 64 --duration 10s --no-video \
+        --out "$RES/play" ${PLAY_ARGS:-} > "$RES/play_stage${stage}_$terrain.log" 2>&1 \
+        && mv "$RES/play/play.json" "$RES/play_stage${stage}_$terrain.json"
+      grep -E '"(falls_total|mean_x_displacement_m|foot_lift_m)"' "$RES/play_stage${stage}_$terrain.json" 2>/dev/null
+    done
+    rm -rf "$RES/play"
+  done
 fi
 [ "${BENCH:-0}" = 1 ] && bench
 for log in train_stage1 train_stage2; do  # the last progress line of each stage trained
