@@ -107,7 +107,7 @@ class RewardScales:
     termination: float = -5.0
     dof_pos_limits: float = -13.0
     # (ours, not in the table) legged_gym's swing-time reward: sum over touchdowns of (air time - 0.5 s). 0 keeps the
-    # paper's set; the blind gait it yields lifts its feet 2-4 cm and stalls at ~5 cm steps (DESIGN.md, "Foot lift")
+    # paper's set, whose blind gait here lifts its feet 2-3 cm and stalls at ~5 cm steps (DESIGN.md, "Foot lift")
     feet_air_time: float = 0.0
 
 
