@@ -114,6 +114,7 @@ class LeggedEnv(VecEnv):
         self._track_air_time = "feet_air_time" in self.rewards.scales
         self.feet_air_time = torch.zeros(n, 4, **f32)
         self.last_contacts = torch.zeros(n, 4, dtype=torch.bool, device=dev)
+        self.in_contact = torch.zeros(n, 4, dtype=torch.bool, device=dev)  # this step or the last
         self.touchdown = torch.zeros(n, 4, dtype=torch.bool, device=dev)
 
     def _init_spaces(self) -> None:
