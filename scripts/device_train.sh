@@ -51,6 +51,13 @@ for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="per
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
 newest_run() { ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1; }  # run directories are named by start time
 newest_ckpt() { local run; run=$(newest_run "$1"); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
+trained() {  # "K CHECKPOINT" per stage this call trained (S<K> > 0), its newest checkpoint
+  local k=0 exp secs ckpt
+  for exp in go2_mbc go2_mbc_stage2; do
+    k=$((k + 1)); secs=S$k; [ "${!secs}" -gt 0 ] || continue
+    ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] && echo "$k $ckpt"
+  done
+}
 full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resumable) into $OUT as <EXP>.pt; over the
   # 16 MB return limit (stage 2 is ~18 MB) in 15 MB parts: `cat <EXP>.pt.part_* > model_<k>.pt` puts it back together
   local ckpt tmp; ckpt=$(newest_ckpt "$1"); [ -n "$ckpt" ] || return 0
@@ -81,12 +88,8 @@ resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
-stage=0
-for exp in go2_mbc go2_mbc_stage2; do
-  stage=$((stage + 1))
-  secs=S$stage; [ "${!secs}" -gt 0 ] || continue  # package only what this call trained
-  ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] || continue
-  python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" \
+trained | while read -r stage ckpt; do  # package only what this call trained
+  python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
     && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
 done
 [ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
@@ -103,13 +106,10 @@ if [ "${EVAL:-0}" = 1 ]; then
   fi
 fi
 if [ "${PLAY:-0}" = 1 ]; then  # how the new weights walk, and how high they lift their feet (DESIGN.md, "Foot lift")
-  stage=0
-  for exp in go2_mbc go2_mbc_stage2; do
-    stage=$((stage + 1)); secs=S$stage; [ "${!secs}" -gt 0 ] || continue
-    ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] || continue
+  trained | while read -r stage ckpt; do
     for terrain in flat stairs; do
       python play.py --checkpoint "$ckpt" --terrain "$terrain" --device "$DEV" --num-envs 64 --duration 10s --no-video \
-        --out "$RES/play" ${PLAY_ARGS:-} > "$RES/play_stage${stage}_$terrain.log" 2>&1 \
+        --out "$RES/play" ${PLAY_ARGS:-} </dev/null > "$RES/play_stage${stage}_$terrain.log" 2>&1 \
         && mv "$RES/play/play.json" "$RES/play_stage${stage}_$terrain.json"
       grep -E '"(falls_total|mean_x_displacement_m|foot_lift_m)"' "$RES/play_stage${stage}_$terrain.json" 2>/dev/null
     done

@@ -59,15 +59,12 @@ def main() -> None:
     if args.levels:
         return plot_levels(args.runs, labels, args.out)
     fig, axes = plt.subplots(3, 4, figsize=(17, 9.5))
-    for i, (run, label) in enumerate(zip(args.runs, labels)):
-        ea = EventAccumulator(run, size_guidance={"scalars": 0})
-        ea.Reload()
-        tags = set(ea.Tags()["scalars"])
+    for i, run in enumerate(args.runs):
+        curves = scalars(run)
         for ax, (tag, title) in zip(axes.flat, PANELS):
             ax.set_title(title, fontsize=10)
-            if tag in tags:
-                ev = ea.Scalars(tag)
-                ax.plot([e.step for e in ev], [e.value for e in ev], color=f"C{i}")
+            if tag in curves:
+                ax.plot([e.step for e in curves[tag]], [e.value for e in curves[tag]], color=f"C{i}")
     for ax in axes.flat:
         ax.set_xlabel("iteration", fontsize=8)
         ax.grid(alpha=0.3)
