@@ -109,6 +109,9 @@ class RewardScales:
     # (ours, not in the table) legged_gym's swing-time reward: sum over touchdowns of (air time - 0.5 s). 0 keeps the
     # paper's set, whose blind gait here lifts its feet 2-3 cm and stalls at ~5 cm steps (DESIGN.md, "Foot lift")
     feet_air_time: float = 0.0
+    # (ours, not in the table) swing height: each foot's shortfall below `swing_height_target` times its horizontal
+    # speed, so a foot may only travel low while it stands; weight it < 0 (e.g. -2.0) to ask for a blind stair gait
+    feet_clearance: float = 0.0
 
 
 @dataclass
@@ -120,6 +123,7 @@ class RewardCfg:
     stumble_ratio: float = 4.0  # |F_hor| > 4 |F_ver| ("Feet Stumble")
     foot_contact_force: float = 1.0  # N: a foot above this is in contact (feet_air_time; legged_gym)
     air_time_target: float = 0.5  # s: feet_air_time rewards swings longer than this (legged_gym)
+    swing_height_target: float = 0.10  # m above the ground below the foot (feet_clearance): clears 0.08 m risers
     only_positive_rewards: bool = False
 
 

@@ -77,6 +77,7 @@ class LeggedEnv(VecEnv):
             raise ValueError("the terrain must add a geom named 'terrain' (envs/terrain.py)")
         self.foot_geoms = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_foot") for f in FEET]
         self.foot_radius = torch.tensor(m.geom_size[self.foot_geoms, 0], dtype=torch.float32, device=self.device)
+        self._foot_geom_ids = torch.tensor(self.foot_geoms, dtype=torch.long, device=self.device)  # no per-step copy
         adr = {m.sensor(i).name: int(m.sensor_adr[i]) for i in range(m.nsensor)}
         self.foot_force_adr = [adr[f"{f}_foot_force"] for f in FEET]
         self.base_force_adr, self.head_force_adr = adr["base_force"], adr["head_force"]
@@ -116,6 +117,10 @@ class LeggedEnv(VecEnv):
         self.last_contacts = torch.zeros(n, 4, dtype=torch.bool, device=dev)
         self.in_contact = torch.zeros(n, 4, dtype=torch.bool, device=dev)  # this step or the last
         self.touchdown = torch.zeros(n, 4, dtype=torch.bool, device=dev)
+        # swing height, kept only when feet_clearance is weighted: the feet's xy at the end of the last step
+        self._track_clearance = "feet_clearance" in self.rewards.scales
+        self.last_foot_xy = torch.zeros(n, 4, 2, **f32)
+        self.foot_speed_xy = torch.zeros(n, 4, **f32)
 
     def _init_spaces(self) -> None:
         groups = {k: v.shape[1:] for k, v in self.obs.items()}
@@ -169,6 +174,8 @@ class LeggedEnv(VecEnv):
         self._check_termination()
         if self._track_air_time:
             self._update_air_time()
+        if self._track_clearance:
+            self._update_foot_speed()
         rewards = self.rewards.compute(self._reward_state())
         if self._track_air_time:
             self.feet_air_time.masked_fill_(self.in_contact, 0.0)  # after the reward read the landing swing's time
@@ -189,6 +196,8 @@ class LeggedEnv(VecEnv):
         self.last_actions.copy_(self.actions)
         self.last_joint_vel.copy_(self.joint_vel)
         self.last_torques.copy_(self.sim.torques)
+        if self._track_clearance:
+            self.last_foot_xy.copy_(self.sim.geom_xpos[:, self._foot_geom_ids, :2])
         self.obs = self._compute_observations()
         return self.obs, rewards, self.reset_buf.clone(), self.extras
 
@@ -218,6 +227,11 @@ class LeggedEnv(VecEnv):
         self.touchdown = (self.feet_air_time > 0.0) & self.in_contact
         self.feet_air_time += self.dt
 
+    def _update_foot_speed(self) -> None:
+        """Each foot's horizontal speed over the last policy step; 0 on an episode's first step (no old xy)."""
+        moved = torch.norm(self.sim.geom_xpos[:, self._foot_geom_ids, :2] - self.last_foot_xy, dim=2) / self.dt
+        self.foot_speed_xy = moved * (self.episode_length_buf > 1).float().unsqueeze(1)
+
     def _push_robots(self) -> None:
         if not self.cfg.randomization.enabled or self.cfg.randomization.push_vel_xy <= 0.0:
             return
@@ -236,6 +250,7 @@ class LeggedEnv(VecEnv):
         self.reset_buf = fell | self.time_out_buf
 
     def _reward_state(self) -> RewardState:
+        clearance = self.foot_clearance() if self._track_clearance else None
         return RewardState(
             base_lin_vel=self.base_lin_vel, base_ang_vel=self.base_ang_vel,
             projected_gravity=self.projected_gravity, commands=self.commands,
@@ -244,7 +259,8 @@ class LeggedEnv(VecEnv):
             actions=self.actions, last_actions=self.last_actions, torques=self.sim.torques,
             last_torques=self.last_torques, foot_forces=self.foot_forces, base_force=self.base_force,
             head_force=self.head_force, terminated=self.terminated, dt=self.dt,
-            touchdown=self.touchdown, air_time=self.feet_air_time,
+            touchdown=self.touchdown, air_time=self.feet_air_time, foot_clearance=clearance,
+            foot_speed_xy=self.foot_speed_xy,
         )
 
     def _sanitize_faults(self) -> torch.Tensor:
@@ -366,5 +382,5 @@ class LeggedEnv(VecEnv):
     def foot_clearance(self) -> torch.Tensor:
         """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift
         in swing (a blind robot climbs a step only if it lifts its feet above the riser)."""
-        feet = self.sim.geom_xpos[:, self.foot_geoms]
+        feet = self.sim.geom_xpos[:, self._foot_geom_ids]
         return feet[..., 2] - self.foot_radius - self.heightmap_sensor.sampler.heights(feet[..., :2])

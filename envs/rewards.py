@@ -36,6 +36,8 @@ class RewardState:
     dt: float  # policy step, s
     touchdown: torch.Tensor | None = None  # [N, 4] bool: the foot lands this step (feet_air_time only)
     air_time: torch.Tensor | None = None  # [N, 4] s the foot has been in the air, this step included
+    foot_clearance: torch.Tensor | None = None  # [N, 4] m from each foot to the ground below it (feet_clearance only)
+    foot_speed_xy: torch.Tensor | None = None  # [N, 4] m/s horizontal foot speed over the last step (feet_clearance)
 
 
 HIP_JOINTS = slice(0, 12, 3)  # FL, FR, RL, RR hips; a slice, not a list: list indexing copies to the device
@@ -106,6 +108,12 @@ def _reward_feet_air_time(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
     # (ours) long swings pay at touchdown, only under a walking command: standing still is not penalised
     swing = torch.sum((s.air_time - cfg.air_time_target) * s.touchdown.float(), dim=1)
     return swing * (torch.norm(s.commands[:, :2], dim=1) > 0.1).float()
+
+
+def _reward_feet_clearance(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    # (ours) a foot that moves while lower than the target pays for the shortfall: stance feet (speed 0) pay nothing
+    shortfall = (cfg.swing_height_target - s.foot_clearance).clamp(min=0.0)
+    return torch.sum(shortfall * s.foot_speed_xy, dim=1)
 
 
 def _reward_termination(s: RewardState, cfg: RewardCfg) -> torch.Tensor:

@@ -2,7 +2,8 @@
 
 Rendering runs after the rollout on the CPU `env.mj_model`, from the recorded world's qpos, with the model's
 tracking camera `track`. Headless GL: `choose_gl_backend()` (call it before mujoco is imported) picks OSMesa when
-libOSMesa is installed, else EGL, unless MUJOCO_GL is already set or a display exists. Shadows are off: with a
+libOSMesa is installed, else EGL when libEGL is, else neither (MUJOCO_GL=disable: play still runs, without a video),
+unless MUJOCO_GL is already set or a display exists. Shadows are off: with a
 terrain hfield of ~1.4 M cells they cost 4x per frame in a software renderer (1.1 s vs 0.3 s at 320 x 240).
 """
 
@@ -21,9 +22,12 @@ NO_GL_HINT = ("install libosmesa6 (apt-get install -y libosmesa6) and set MUJOCO
 def choose_gl_backend() -> str:
     """Set MUJOCO_GL / PYOPENGL_PLATFORM for a headless machine; returns the backend in use ('' = MuJoCo's default)."""
     if "MUJOCO_GL" not in os.environ and not has_display():
-        backend = "osmesa" if ctypes.util.find_library("OSMesa") else "egl"
-        os.environ["MUJOCO_GL"] = backend
-        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+        backend = next((name for name, lib in (("osmesa", "OSMesa"), ("egl", "EGL")) if ctypes.util.find_library(lib)), None)
+        if backend is None:  # MUJOCO_GL=egl without libEGL breaks `import mujoco` itself (PyOpenGL's EGL is None)
+            os.environ["MUJOCO_GL"] = "disable"
+        else:
+            os.environ["MUJOCO_GL"] = backend
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
     return os.environ.get("MUJOCO_GL", "")
 
 

@@ -252,3 +252,28 @@ def test_feet_air_time_times_a_drop_and_pays_its_landings():
     # each landing paid its (air time - 0.5 s), times weight x dt
     torch.testing.assert_close(env.rewards.episode_sums["feet_air_time"], expected, atol=1e-5, rtol=0)
     assert (expected < 0).all()  # short hops cost: the term wants swings longer than 0.5 s
+
+
+def test_feet_clearance_reads_the_feet_between_steps_and_is_off_by_default():
+    assert not flat_env(1)._track_clearance  # the paper's reward set keeps no foot positions
+    env = flat_env(2, **{"randomization.push_vel_xy": 0.0, "rewards.scales.feet_clearance": -2.0})
+    feet = lambda: env.sim.geom_xpos[:, env.foot_geoms, :2].clone()  # noqa: E731
+    for _ in range(60):  # land from the spawn and settle
+        env.step(torch.zeros(2, 12))
+    shove = torch.zeros(2, 12)
+    shove[1, 1::3] = 4.0  # robot 1 swings its thighs forward: its feet move while low, robot 0 stands
+    env.step(shove)
+    before = feet()
+    torch.testing.assert_close(env.last_foot_xy, before)  # kept at the end of each step
+    step_cost_before = env.rewards.episode_sums["feet_clearance"].clone()
+    env.step(shove)
+    speed = env.foot_speed_xy
+    torch.testing.assert_close(speed, torch.norm(feet() - before, dim=2) / env.dt)
+    assert speed[0].max() < 0.05 and speed[1].max() > 0.2, speed
+    cost = (0.10 - env.foot_clearance()).clamp(min=0.0) * speed  # the reward read this step's clearance
+    torch.testing.assert_close(env.rewards.episode_sums["feet_clearance"] - step_cost_before, -2.0 * cost.sum(1) * env.dt)
+    step_cost = env.rewards.episode_sums["feet_clearance"]
+    assert step_cost[1] < step_cost[0] <= 0.0  # the swinging robot pays, weight x shortfall x speed x dt
+    env._reset_masked(torch.tensor([False, True]))  # robot 1 respawns: its first step has no xy of its own yet
+    env.step(torch.zeros(2, 12))
+    assert env.foot_speed_xy[1].abs().max() == 0.0

@@ -181,3 +181,18 @@ def test_play_cli_without_gl_says_so_and_writes_the_rest(tmp_path):
     assert summary["video"].startswith("no MP4: no OpenGL context") and "libosmesa6" in summary["video"]
     assert "[play] no MP4: no OpenGL context" in result.stdout
     assert not (tmp_path / "play.mp4").exists()
+
+
+@pytest.mark.parametrize("libs, backend", [({"OSMesa", "EGL"}, "osmesa"), ({"EGL"}, "egl"), (set(), "disable")])
+def test_headless_gl_backend_is_one_whose_library_exists(monkeypatch, libs, backend):
+    # MUJOCO_GL=egl on a machine without libEGL made `import mujoco` itself fail (the GPU machine, session 8)
+    import ctypes.util
+
+    from mbc_rl import render
+
+    for var in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: f"lib{name}.so" if name in libs else None)
+    assert render.choose_gl_backend() == backend
+    assert os.environ["MUJOCO_GL"] == backend
+    assert os.environ.get("PYOPENGL_PLATFORM") == (None if backend == "disable" else backend)

@@ -159,3 +159,13 @@ def test_feet_air_time_pays_long_swings_at_touchdown_under_a_walking_command():
     # robot 0: (0.7 - 0.5) + (0.2 - 0.5); a foot still in the air (0.9 s) pays nothing yet
     torch.testing.assert_close(R._reward_feet_air_time(s, CFG), torch.tensor([-0.1, 0.0]))
     assert RewardCfg().scales.feet_air_time == 0.0  # not in the paper's table: off unless asked for
+
+
+def test_feet_clearance_charges_a_foot_that_travels_below_the_swing_height():
+    clearance = torch.tensor([[0.0, 0.04, 0.10, 0.15], [0.0, 0.0, 0.0, 0.0]])
+    speed = torch.tensor([[0.0, 2.0, 2.0, 2.0], [0.5, 0.5, 0.0, 0.0]])
+    s = make_state(foot_clearance=clearance, foot_speed_xy=speed)
+    # robot 0: a planted foot (speed 0) and feet at or above the 0.10 m target are free; 0.06 m short at 2 m/s
+    # robot 1: two feet sliding along the ground at 0.5 m/s, 0.10 m short each
+    torch.testing.assert_close(R._reward_feet_clearance(s, CFG), torch.tensor([0.12, 0.10]))
+    assert CFG.swing_height_target == 0.10 and RewardCfg().scales.feet_clearance == 0.0  # off: the paper's set
