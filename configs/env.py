@@ -52,7 +52,9 @@ class CommandsCfg:
     resampling_time: float = 10.0  # s
     heading_command: bool = True  # yaw rate from a heading error (legged_gym)
     heading_stiffness: float = 0.5
-    lin_vel_x: tuple[float, float] = (-0.5, 1.2)  # the paper evaluates at 1 m/s forward
+    # forward only, as extreme-parkour (whose reward set the paper's table is): backward episodes dragged the
+    # up-stairs curriculum down (DESIGN.md, "Commands"); the paper evaluates at 1 m/s forward
+    lin_vel_x: tuple[float, float] = (0.0, 1.2)
     lin_vel_y: tuple[float, float] = (0.0, 0.0)  # the paper trains no lateral command
     ang_vel_yaw: tuple[float, float] = (-1.0, 1.0)
     heading: tuple[float, float] = (-3.14159, 3.14159)

@@ -1,7 +1,12 @@
 """How the terrain curriculum moves a policy's robots: one episode each in the training env, counting the ended
-episodes that meet the promotion and demotion rules (envs/terrain.py, TerrainCurriculum).
+episodes that meet the promotion and demotion rules (envs/terrain.py, TerrainCurriculum), overall and split by the
+x command each episode had (forward all along, backward at some time, or standing at some time).
 
     python scripts/curriculum_check.py --checkpoint resources/policies/go2_mbc/stage1.pt --num-envs 64 --steps 1100
+    python scripts/curriculum_check.py --type stairs_up --level 4 --steps 1010   # every robot on 0.078 m up stairs
+
+With --level the robots stay on that row (the rules are counted, not applied): where promotions and demotions
+balance is where the curriculum settles.
 """
 
 from __future__ import annotations
@@ -15,45 +20,75 @@ import envs
 from mbc_rl.controller import load_controller
 
 
+def shares(rows: list[dict]) -> dict:
+    n = max(len(rows), 1)
+    return {"episodes": len(rows), "promoted": round(sum(r["up"] for r in rows) / n, 3),
+            "demoted": round(sum(r["down"] for r in rows) / n, 3),
+            "ended_before_timeout": round(sum(not r["timeout"] for r in rows) / n, 3),  # falls (or faults)
+            "walked_m": round(sum(r["walked"] for r in rows) / n, 2),
+            "commanded_m": round(sum(r["commanded"] for r in rows) / n, 2)}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default="resources/policies/go2_mbc/stage1.pt")
     p.add_argument("--stage", type=int, default=1, help="terrain mix of this training stage")
+    p.add_argument("--type", default=None, help="only this terrain type (e.g. stairs_up), 4 columns of it")
+    p.add_argument("--level", type=int, default=None, help="hold every robot on this row (0 = easiest)")
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=1100, help="policy steps (1000 = one 20 s episode)")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
+                   help="env config override, e.g. --set 'commands.lin_vel_x=(-0.5,1.2)' (repeatable)")
     args = p.parse_args()
+    from configs.overrides import parse_set_args
+
     torch.set_num_threads(1)
+    overrides = {"seed": args.seed, **parse_set_args(args.env_set)}
+    if args.type:
+        overrides.update({"terrain.mix": {args.type: 1.0}, "terrain.num_cols": 4})
+    env = envs.make_env("go2_mbc", args.num_envs, args.device, stage=args.stage, **overrides)
     ctl = load_controller(args.checkpoint, args.device, "go2_mbc")
-    env = envs.make_env("go2_mbc", args.num_envs, args.device, stage=args.stage, seed=args.seed)
     cur, half_tile = env.curriculum, env.terrain.cfg.tile_size / 2
-    ended = []  # (walked, commanded, timed out, promoted, demoted) per ended episode
+    if args.level is not None:
+        if not 0 <= args.level < cur.num_rows:
+            raise SystemExit(f"--level must be in [0, {cur.num_rows})")
+        cur.levels[:] = args.level
+        env.origins = cur.origins(cur.levels, cur.cols)
+        env.reset_idx(torch.arange(env.num_envs, device=env.device))  # respawn there (the rule counts, not moves)
+    level_before = cur.mean_level().item()
+    ended = []
+    cmd_lo, cmd_hi = env.commands[:, 0].clone(), env.commands[:, 0].clone()  # x command range of each episode
     update = cur.update_masked
 
     def counting_update(mask, walked, commanded):
         up = walked > half_tile
         down = (walked < 0.5 * commanded) & ~up
-        for row in zip(walked[mask].tolist(), commanded[mask].tolist(), env.time_out_buf[mask].tolist(),
-                       up[mask].tolist(), down[mask].tolist()):
-            ended.append(row)
+        for i in mask.nonzero().flatten().tolist():
+            ended.append({"walked": walked[i].item(), "commanded": commanded[i].item(), "up": bool(up[i]),
+                          "down": bool(down[i]), "timeout": bool(env.time_out_buf[i]),
+                          "cmd_lo": cmd_lo[i].item(), "cmd_hi": cmd_hi[i].item()})
+        if args.level is not None:
+            return cur.origins(cur.levels, cur.cols)
         return update(mask, walked, commanded)
 
     cur.update_masked = counting_update
-    level_before = cur.mean_level().item()
     obs = env.get_observations()
     ctl.begin(env.num_envs)
     for _ in range(args.steps):
         out = ctl.act(obs)
         obs, _, dones, _ = env.step(out.actions)
         ctl.reset_envs(dones)
-    timeouts = [e for e in ended if e[2]]
-    mean = lambda xs: sum(xs) / max(len(xs), 1)  # noqa: E731
+        x, new = env.commands[:, 0], dones.bool()
+        cmd_lo = torch.where(new, x, torch.minimum(cmd_lo, x))
+        cmd_hi = torch.where(new, x, torch.maximum(cmd_hi, x))
     print(json.dumps({
-        "episodes_ended": len(ended), "ended_before_timeout": len(ended) - len(timeouts),  # falls (or faults)
-        "promoted": sum(e[3] for e in ended), "demoted": sum(e[4] for e in ended),
-        "timeout_walked_m": round(mean([e[0] for e in timeouts]), 2),
-        "timeout_commanded_m": round(mean([e[1] for e in timeouts]), 2),
+        "type": args.type or "mix", "level": args.level, "step_height_m": list(env.terrain.cfg.step_height),
+        "all": shares(ended),
+        "forward": shares([e for e in ended if e["cmd_lo"] > 0.0]),
+        "backward_at_some_time": shares([e for e in ended if e["cmd_lo"] < 0.0]),
+        "standing_at_some_time": shares([e for e in ended if e["cmd_lo"] == 0.0 or e["cmd_hi"] == 0.0]),
         "mean_level_before": level_before, "mean_level_after": cur.mean_level().item(),
     }, indent=2))
 
