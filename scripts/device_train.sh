@@ -3,7 +3,8 @@
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
 # PLAY=1: play.py on flat ground and the protocol's 0.13 m stairs with the newest checkpoint of each stage trained
-# (results/play_stage<k>_<terrain>.json: falls, displacement, foot_lift_m; PLAY_ARGS: play's own).
+# (results/play_stage<k>_<terrain>.json: falls, displacement, foot_lift_m; PLAY_ARGS: play's own). Every stage trained
+# prints its per-type curriculum levels at the end (results/summary_stage<k>.json: scripts/plot_runs.py --summary).
 # CHECK=1 runs the CUDA-graph tests first (graphed updates are the default on CUDA; if the tests fail on this card,
 # training and the bench run eager). The bench runs the default and the eager baseline; BENCH=first benches before
 # training. TRAIN_SET="KEY=VALUE ..." adds --train-set
@@ -117,6 +118,10 @@ if [ "${PLAY:-0}" = 1 ]; then  # how the new weights walk, and how high they lif
   done
 fi
 [ "${BENCH:-0}" = 1 ] && bench
+trained | while read -r stage ckpt; do  # how each run ended: results/summary_stage<k>.json (scripts/plot_runs.py)
+  python scripts/plot_runs.py --summary "$(dirname "$ckpt")" > "$RES/summary_stage$stage.json" 2> /dev/null \
+    && grep -E 'level_|tracking_lin_vel|Gate/rate' "$RES/summary_stage$stage.json"
+done
 for log in train_stage1 train_stage2; do  # the last progress line of each stage trained
   [ -f "$RES/$log.log" ] && grep '^\[it' "$RES/$log.log" | tail -n 1
 done

@@ -1,9 +1,12 @@
 """Training curves from TensorBoard event files: `python scripts/plot_runs.py RUN_DIR [RUN_DIR ...] --out PNG`;
-`--levels`: one panel per run with the mean curriculum level of each terrain type (/Curriculum/level_<type>)."""
+`--levels`: one panel per run with the mean curriculum level of each terrain type (/Curriculum/level_<type>);
+`--summary`: JSON of each run's panel tags, per-type levels and reward terms (first and last value, and the mean
+of the last tenth of the run), to read a run's progress without the plots."""
 
 from __future__ import annotations
 
 import argparse
+import json
 
 import matplotlib
 
@@ -48,13 +51,32 @@ def plot_levels(runs: list[str], labels: list[str], out: str) -> None:
     fig.savefig(out, dpi=80)
 
 
+def summary(run: str) -> dict:
+    """{tag: {first, last, last_tenth_mean, steps}} for the panels, the per-type levels and the reward terms."""
+    out = {}
+    wanted = {tag for tag, _ in PANELS}
+    for tag, ev in sorted(scalars(run).items()):
+        if tag in wanted or tag.startswith(("/Curriculum/level_", "/Episode_Reward/")):
+            tail = ev[-max(1, len(ev) // 10):]
+            out[tag] = {"first": [ev[0].step, round(ev[0].value, 4)], "last": [ev[-1].step, round(ev[-1].value, 4)],
+                        "last_tenth_mean": round(sum(e.value for e in tail) / len(tail), 4)}
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("runs", nargs="+")
     p.add_argument("--labels", nargs="*")
     p.add_argument("--levels", action="store_true", help="per-type curriculum levels instead of the curves")
-    p.add_argument("--out", required=True)
+    p.add_argument("--summary", action="store_true", help="print JSON of the last values instead of plotting")
+    p.add_argument("--out", help="PNG (required unless --summary)")
     args = p.parse_args()
+    if args.summary:
+        runs = [f"{json.dumps(run)}: {{\n" + ",\n".join(f"  {json.dumps(tag)}: {json.dumps(v)}" for tag, v in
+                                                 summary(run).items()) + "\n}" for run in args.runs]
+        return print("{" + ",\n".join(runs) + "}")  # JSON, one tag a line
+    if not args.out:
+        p.error("--out PNG is required unless --summary")
     labels = args.labels or args.runs
     if args.levels:
         return plot_levels(args.runs, labels, args.out)

@@ -1,0 +1,28 @@
+"""scripts/plot_runs.py --summary: a run's progress from its TensorBoard events, without the plots."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from torch.utils.tensorboard import SummaryWriter
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_summary_reads_first_last_and_the_last_tenth(tmp_path):
+    writer = SummaryWriter(log_dir=str(tmp_path))
+    for step in range(20):
+        writer.add_scalar("/Curriculum/level_stairs_up", float(step), step)
+        writer.add_scalar("Train/mean_reward", 10.0 - step, step)
+        writer.add_scalar("Loss/not_summarised", 1.0, step)
+    writer.close()
+    result = subprocess.run([sys.executable, "scripts/plot_runs.py", "--summary", str(tmp_path)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    run = json.loads(result.stdout)[str(tmp_path)]
+    assert set(run) == {"/Curriculum/level_stairs_up", "Train/mean_reward"}
+    assert run["/Curriculum/level_stairs_up"] == {"first": [0, 0.0], "last": [19, 19.0], "last_tenth_mean": 18.5}
+    assert run["Train/mean_reward"]["last"] == [19, -9.0]
