@@ -17,6 +17,7 @@ import json
 import torch
 
 import envs
+from configs.overrides import parse_set_args
 from mbc_rl.controller import load_controller
 
 
@@ -42,8 +43,6 @@ def main() -> None:
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
                    help="env config override, e.g. --set 'commands.lin_vel_x=(-0.5,1.2)' (repeatable)")
     args = p.parse_args()
-    from configs.overrides import parse_set_args
-
     torch.set_num_threads(1)
     overrides = {"seed": args.seed, **parse_set_args(args.env_set)}
     if args.type:
@@ -55,7 +54,6 @@ def main() -> None:
         if not 0 <= args.level < cur.num_rows:
             raise SystemExit(f"--level must be in [0, {cur.num_rows})")
         cur.levels[:] = args.level
-        env.origins = cur.origins(cur.levels, cur.cols)
         env.reset_idx(torch.arange(env.num_envs, device=env.device))  # respawn there (the rule counts, not moves)
     level_before = cur.mean_level().item()
     ended = []
