@@ -117,7 +117,7 @@ class LeggedEnv(VecEnv):
         self.last_contacts = torch.zeros(n, 4, dtype=torch.bool, device=dev)
         self.in_contact = torch.zeros(n, 4, dtype=torch.bool, device=dev)  # this step or the last
         self.touchdown = torch.zeros(n, 4, dtype=torch.bool, device=dev)
-        # swing height, kept only when feet_clearance is weighted: the feet's xy at the end of the last step
+        # swing height, kept only when feet_clearance is weighted: the feet's xy at the last step's reward
         self._track_clearance = "feet_clearance" in self.rewards.scales
         self.last_foot_xy = torch.zeros(n, 4, 2, **f32)
         self.foot_speed_xy = torch.zeros(n, 4, **f32)
@@ -196,8 +196,6 @@ class LeggedEnv(VecEnv):
         self.last_actions.copy_(self.actions)
         self.last_joint_vel.copy_(self.joint_vel)
         self.last_torques.copy_(self.sim.torques)
-        if self._track_clearance:
-            self.last_foot_xy.copy_(self.sim.geom_xpos[:, self._foot_geom_ids, :2])
         self.obs = self._compute_observations()
         return self.obs, rewards, self.reset_buf.clone(), self.extras
 
@@ -228,9 +226,12 @@ class LeggedEnv(VecEnv):
         self.feet_air_time += self.dt
 
     def _update_foot_speed(self) -> None:
-        """Each foot's horizontal speed over the last policy step; 0 on an episode's first step (no old xy)."""
-        moved = torch.norm(self.sim.geom_xpos[:, self._foot_geom_ids, :2] - self.last_foot_xy, dim=2) / self.dt
+        """Each foot's horizontal speed over the last policy step, from the xy this read kept at the last step; 0 on
+        an episode's first step, whose kept xy is the previous episode's."""
+        xy = self.sim.geom_xpos[:, self._foot_geom_ids, :2]
+        moved = torch.norm(xy - self.last_foot_xy, dim=2) / self.dt
         self.foot_speed_xy = moved * (self.episode_length_buf > 1).float().unsqueeze(1)
+        self.last_foot_xy.copy_(xy)
 
     def _push_robots(self) -> None:
         if not self.cfg.randomization.enabled or self.cfg.randomization.push_vel_xy <= 0.0:
