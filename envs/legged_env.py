@@ -227,10 +227,12 @@ class LeggedEnv(VecEnv):
 
     def _update_foot_speed(self) -> None:
         """Each foot's horizontal speed over the last policy step, from the xy this read kept at the last step; 0 on
-        an episode's first step, whose kept xy is the previous episode's."""
+        an episode's first step, whose kept xy is the previous episode's, and in a world the fault check just put
+        back to the model defaults (its feet jumped there: a bogus speed of ~1000 m/s)."""
         xy = self.sim.geom_xpos[:, self._foot_geom_ids, :2]
         moved = torch.norm(xy - self.last_foot_xy, dim=2) / self.dt
-        self.foot_speed_xy = moved * (self.episode_length_buf > 1).float().unsqueeze(1)
+        fresh = (self.episode_length_buf > 1) & ~self.non_finite
+        self.foot_speed_xy = moved * fresh.float().unsqueeze(1)
         self.last_foot_xy.copy_(xy)
 
     def _push_robots(self) -> None:

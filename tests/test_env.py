@@ -162,6 +162,18 @@ def test_blown_up_world_is_reset_as_a_fault():
     assert rew.abs().max() < 1.0 and env.sim.qvel.abs().max() < env.cfg.sim.fault_velocity
 
 
+def test_a_faulted_world_pays_no_foot_speed_for_its_jump_to_the_defaults():
+    env = flat_env(3, **{"randomization.push_vel_xy": 0.0})
+    for _ in range(5):
+        env.step(torch.zeros(3, 12))
+    env.sim.qvel[2, 10] = 5.0 * env.cfg.sim.fault_velocity
+    before = env.rewards.episode_sums["feet_clearance"].clone()
+    _, rew, done, _ = env.step(torch.zeros(3, 12))
+    assert done.tolist() == [False, False, True] and env.unstable_resets.item() == 1
+    assert env.foot_speed_xy[2].abs().max() == 0.0  # its feet moved by the reset, not by walking
+    assert (before - env.rewards.episode_sums["feet_clearance"]).abs().max() < 0.01 and rew.abs().max() < 1.0
+
+
 def test_overflow_is_reported_with_the_field_to_raise():
     env = flat_env(4, **{"sim.nconmax": 1, "sim.fault_check_interval": 1})
     with pytest.warns(RuntimeWarning, match="sim.nconmax"):
@@ -254,8 +266,9 @@ def test_feet_air_time_times_a_drop_and_pays_its_landings():
     assert (expected < 0).all()  # short hops cost: the term wants swings longer than 0.5 s
 
 
-def test_feet_clearance_reads_the_feet_between_steps_and_is_off_by_default():
-    assert not flat_env(1)._track_clearance  # the paper's reward set keeps no foot positions
+def test_feet_clearance_reads_the_feet_between_steps_and_keeps_nothing_when_off():
+    assert flat_env(1)._track_clearance  # on by default (the shipped stage 1 trained with it)
+    assert not flat_env(1, **{"rewards.scales.feet_clearance": 0.0})._track_clearance  # the paper's set keeps no xy
     env = flat_env(2, **{"randomization.push_vel_xy": 0.0, "rewards.scales.feet_clearance": -2.0})
     feet = lambda: env.sim.geom_xpos[:, env.foot_geoms, :2].clone()  # noqa: E731
     for _ in range(60):  # land from the spawn and settle
