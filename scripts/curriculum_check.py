@@ -6,7 +6,8 @@ x command each episode had (forward all along, backward at some time, or standin
     python scripts/curriculum_check.py --type stairs_up --level 4 --steps 1010   # every robot on 0.078 m up stairs
 
 With --level the robots stay on that row (the rules are counted, not applied): where promotions and demotions
-balance is where the curriculum settles.
+balance is where the curriculum settles. The policy acts deterministically unless --noise-std adds Gaussian action
+noise: `train` samples the checkpoint's own action std, as the training rollouts that the curriculum judges do.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import torch
 
 import envs
 from configs.overrides import parse_set_args
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from mbc_rl.controller import load_controller
 
 
@@ -26,8 +28,27 @@ def shares(rows: list[dict]) -> dict:
     return {"episodes": len(rows), "promoted": round(sum(r["up"] for r in rows) / n, 3),
             "demoted": round(sum(r["down"] for r in rows) / n, 3),
             "ended_before_timeout": round(sum(not r["timeout"] for r in rows) / n, 3),  # falls (or faults)
-            "walked_m": round(sum(r["walked"] for r in rows) / n, 2),
+            "walked_m": round(sum(r["walked"] for r in rows) / n, 3),
             "commanded_m": round(sum(r["commanded"] for r in rows) / n, 2)}
+
+
+def action_noise_std(arg: str | None, checkpoint: str, device: str) -> torch.Tensor | None:
+    """None (deterministic), a number, or `train`: the stage-1 checkpoint's learned per-joint std."""
+    if arg is None:
+        return None
+    if arg != "train":
+        try:
+            std = float(arg)
+        except ValueError:
+            raise SystemExit(f"--noise-std must be 'train' or a number, got {arg!r}") from None
+        if std < 0.0:
+            raise SystemExit(f"--noise-std must be >= 0, got {std}")
+        return torch.tensor(std, device=device)
+    state = load_checkpoint(checkpoint, map_location=device)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise SystemExit(f"--noise-std train reads a stage-1 checkpoint's std; {checkpoint} is {state.get('format')!r} "
+                         "(fix: pass a number)")
+    return state["actor_state_dict"]["distribution.std_param"].to(device)
 
 
 def main() -> None:
@@ -42,13 +63,17 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
                    help="env config override, e.g. --set 'commands.lin_vel_x=(-0.5,1.2)' (repeatable)")
+    p.add_argument("--noise-std", default=None, metavar="train|STD",
+                   help="Gaussian action noise: 'train' = the checkpoint's own std (as in training rollouts)")
     args = p.parse_args()
     torch.set_num_threads(1)
+    torch.manual_seed(args.seed)  # the action noise repeats with the seed
     overrides = {"seed": args.seed, **parse_set_args(args.env_set)}
     if args.type:
         overrides.update({"terrain.mix": {args.type: 1.0}, "terrain.num_cols": 4})
     env = envs.make_env("go2_mbc", args.num_envs, args.device, stage=args.stage, **overrides)
     ctl = load_controller(args.checkpoint, args.device, "go2_mbc")
+    noise_std = action_noise_std(args.noise_std, args.checkpoint, args.device)
     cur, half_tile = env.curriculum, env.terrain.cfg.tile_size / 2
     if args.level is not None:
         if not 0 <= args.level < cur.num_rows:
@@ -76,13 +101,14 @@ def main() -> None:
     ctl.begin(env.num_envs)
     for _ in range(args.steps):
         out = ctl.act(obs)
-        obs, _, dones, _ = env.step(out.actions)
+        actions = out.actions if noise_std is None else out.actions + noise_std * torch.randn_like(out.actions)
+        obs, _, dones, _ = env.step(actions)
         ctl.reset_envs(dones)
         x, new = env.commands[:, 0], dones.bool()
         cmd_lo = torch.where(new, x, torch.minimum(cmd_lo, x))
         cmd_hi = torch.where(new, x, torch.maximum(cmd_hi, x))
     print(json.dumps({
-        "type": args.type or "mix", "level": args.level, "step_height_m": list(env.terrain.cfg.step_height),
+        "type": args.type or "mix", "level": args.level, "noise_std": args.noise_std, "step_height_m": list(env.terrain.cfg.step_height),
         "all": shares(ended),
         "forward": shares([e for e in ended if e["cmd_lo"] > 0.0]),
         "backward_at_some_time": shares([e for e in ended if e["cmd_lo"] < 0.0]),

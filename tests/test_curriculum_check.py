@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -9,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,3 +32,32 @@ def test_held_robots_stay_on_their_row_and_are_split_by_command(commands, forwar
     assert out["all"]["promoted"] == 0.0  # nobody walks half a tile (4 m) in 0.5 s
     assert (out["forward"]["episodes"] == out["all"]["episodes"]) is forward
     assert (out["backward_at_some_time"]["episodes"] == out["all"]["episodes"]) is backward
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("curriculum_check", REPO / "scripts" / "curriculum_check.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_noise_std_reads_the_checkpoints_own_std_and_names_bad_input():
+    cc = load_script()
+    stage1 = str(REPO / "resources/policies/go2_mbc/stage1.pt")
+    std = cc.action_noise_std("train", stage1, "cpu")
+    state = torch.load(stage1, map_location="cpu", weights_only=False)
+    assert torch.equal(std, state["actor_state_dict"]["distribution.std_param"])
+    assert std.shape == (12,) and 0.05 < float(std.min()) and float(std.max()) < 1.5
+    assert cc.action_noise_std(None, stage1, "cpu") is None
+    assert float(cc.action_noise_std("0.3", stage1, "cpu")) == pytest.approx(0.3)
+    with pytest.raises(SystemExit, match="'train' or a number"):
+        cc.action_noise_std("lots", stage1, "cpu")
+    with pytest.raises(SystemExit, match="stage-1 checkpoint"):
+        cc.action_noise_std("train", str(REPO / "resources/policies/go2_mbc/stage2.pt"), "cpu")
+
+
+def test_action_noise_changes_the_walk():
+    calm, noisy = check(), check("--noise-std", "2.0")
+    assert calm["noise_std"] is None and noisy["noise_std"] == "2.0"
+    assert calm["all"]["episodes"] >= 8 and noisy["all"]["episodes"] >= 8
+    assert noisy["all"]["walked_m"] != calm["all"]["walked_m"]  # the same seed: only the noise differs
