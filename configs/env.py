@@ -112,8 +112,9 @@ class RewardScales:
     # paper's set, whose blind gait here lifts its feet 2-3 cm and stalls at ~5 cm steps (DESIGN.md, "Foot lift")
     feet_air_time: float = 0.0
     # (ours, not in the table) swing height: each foot's shortfall below `swing_height_target` times its horizontal
-    # speed, so a foot may only travel low while it stands; weight it < 0 (e.g. -2.0) to ask for a blind stair gait
-    feet_clearance: float = 0.0
+    # speed, so a foot may only travel low while it stands. On since session 9: the shipped stage1.pt trained its
+    # last 2040 iterations with it, and it beat the paper's set in a same-call A/B (DESIGN.md, "Foot lift"); 0 = off
+    feet_clearance: float = -1.0
 
 
 @dataclass

@@ -20,6 +20,7 @@ def make_state(**kw) -> R.RewardState:
         default_joint_pos=DEFAULT, soft_joint_limits=torch.tensor([[-1.0, 1.0]] * 12) * 3,
         actions=z(12), last_actions=z(12), torques=z(12), last_torques=z(12), foot_forces=z(4, 3),
         base_force=z(3), head_force=z(3), terminated=torch.zeros(n, dtype=torch.bool), dt=0.02,
+        foot_clearance=z(4), foot_speed_xy=z(4),  # feet planted: feet_clearance (on by default) charges nothing
     )
     fields.update(kw)
     return R.RewardState(**fields)
@@ -168,4 +169,4 @@ def test_feet_clearance_charges_a_foot_that_travels_below_the_swing_height():
     # robot 0: a planted foot (speed 0) and feet at or above the 0.10 m target are free; 0.06 m short at 2 m/s
     # robot 1: two feet sliding along the ground at 0.5 m/s, 0.10 m short each
     torch.testing.assert_close(R._reward_feet_clearance(s, CFG), torch.tensor([0.12, 0.10]))
-    assert CFG.swing_height_target == 0.10 and RewardCfg().scales.feet_clearance == 0.0  # off: the paper's set
+    assert CFG.swing_height_target == 0.10 and RewardCfg().scales.feet_clearance == -1.0  # on: the shipped stage 1
