@@ -1,26 +1,35 @@
 #!/usr/bin/env bash
-# Two scripts/device_train.sh runs side by side on one device, so one call compares two settings: AB_A and AB_B
-# ("KEY=VALUE ...") are the two runs' ENV_SET; every other variable (S1 or S2, INIT_WEIGHTS, PLAY, TRAIN_SET, ...)
-# is shared. Each run works in its own copy of the tree (shipping writes resources/) with its own LOG_DIR, and
-# returns its files under $OUT/a and $OUT/b: 4 each for one stage, the 8 a device call brings back.
+# Two to four scripts/device_train.sh runs side by side on one device, so one call compares settings: AB_A, AB_B and,
+# if set, AB_C and AB_D ("KEY=VALUE ...") are the runs' ENV_SET; TRAIN_A .. TRAIN_D (optional) add each run's own
+# TRAIN_SET to the shared one. Every other variable (S1 or S2, INIT_WEIGHTS, RESUME, PLAY, ...) is shared. Each run
+# works in its own copy of the tree (shipping writes resources/) with its own LOG_DIR, and returns its files under
+# $OUT/<run>: 4 each for two runs, the 8 a device call brings back; with three or four, only the resumable checkpoint
+# and results.tgz (SHIP=0: scripts/ship_policy.py makes stage<k>.pt from the checkpoint here).
 #   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=480 AB_A="terrain.max_init_level=9" \
-#     AB_B="terrain.max_init_level=9 rewards.scales.feet_clearance=-1.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
+#     AB_B="terrain.max_init_level=9 rewards.scales.feet_clearance=-2.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
 set -u
-: "${AB_A?set AB_A and AB_B: the env overrides of run a and run b}" "${AB_B?set AB_B}"
+: "${AB_A?set AB_A and AB_B (AB_C, AB_D optional): the env overrides of each run}" "${AB_B?set AB_B}"
 if [ "${S1:-0}" -gt 0 ] && [ "${S2:-0}" -gt 0 ]; then
   echo "device_ab.sh: one stage per call (S1 or S2): two runs of both stages return more than 8 files" >&2; exit 2
 fi
+runs=(a b); [ -n "${AB_C:-}" ] && runs+=(c); [ -n "${AB_D:-}" ] && runs+=(d)
+if [ -n "${AB_D:-}" ] && [ -z "${AB_C:-}" ]; then
+  echo "device_ab.sh: AB_D without AB_C (fix: name the third run AB_C)" >&2; exit 2
+fi
+ship=1; [ "${#runs[@]}" -gt 2 ] && ship=0  # 8 files back: 4 per run for two runs, 2 per run for three or four
 OUT=$(realpath -m "${OUT:-out}"); LOG=$(realpath -m "${LOG_DIR:-runs}"); root=$PWD
-for v in a b; do
+for v in "${runs[@]}"; do
   work=$LOG/tree_$v; rm -rf "$work"; mkdir -p "$work" "$OUT/$v" "$LOG/$v"
   # the tree without the package stash, git or run outputs (the runs import from their own copy)
-  tar cf - --exclude=./.gpu --exclude=./.git --exclude=./runs --exclude=./out --exclude=./logs . | tar xf - -C "$work"
+  tar cf - --exclude=./.gpu --exclude=./.git --exclude=./.venv --exclude=./runs --exclude=./out --exclude=./logs . | tar xf - -C "$work"
 done
-run() {  # run a|b ENV_SET
-  cd "$LOG/tree_$1" && ENV_SET="$2" OUT="$OUT/$1" LOG_DIR="$LOG/$1" GIT_COMMIT="${GIT_COMMIT:-unknown}" \
-    bash scripts/device_train.sh 2>&1 | sed -u "s/^/[$1] /"
+run() {  # run V: run V with its own ENV_SET (AB_<V>) and TRAIN_SET (the shared one + TRAIN_<V>)
+  local up=${1^^} env_var train_var shared=${TRAIN_SET:-} own
+  env_var=AB_$up; train_var=TRAIN_$up; own=${!train_var:-}
+  cd "$LOG/tree_$1" && ENV_SET="${!env_var}" TRAIN_SET="$shared${shared:+${own:+ }}$own" SHIP=$ship OUT="$OUT/$1" \
+    LOG_DIR="$LOG/$1" GIT_COMMIT="${GIT_COMMIT:-unknown}" bash scripts/device_train.sh 2>&1 | sed -u "s/^/[$1] /"
 }
-run a "$AB_A" & pid_a=$!
-run b "$AB_B" & pid_b=$!
-wait "$pid_a" "$pid_b"
-cd "$root" && ls -la "$OUT"/a "$OUT"/b
+pids=()
+for v in "${runs[@]}"; do run "$v" & pids+=($!); done
+wait "${pids[@]}"
+cd "$root" && for v in "${runs[@]}"; do ls -la "$OUT/$v"; done

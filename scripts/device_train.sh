@@ -9,6 +9,7 @@
 # training and the bench run eager). The bench runs the default and the eager baseline; BENCH=first benches before
 # training. TRAIN_SET="KEY=VALUE ..." adds --train-set
 # overrides to both stages, ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
+# SHIP=0 leaves stage<k>.pt and manifest.json out of $OUT (scripts/device_ab.sh, 3-4 runs: 8 files back in all).
 # STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
@@ -25,6 +26,7 @@ set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
 OUT=${OUT:-out}; RES=$(mktemp -d)/results; mkdir -p "$RES" "$LOG" "$OUT"  # results/ reaches $OUT as results.tgz
 TRAIN_SET=${TRAIN_SET:-}
+echo "device_train.sh: S1=$S1 S2=$S2 NUM_ENVS=$N ENV_SET='${ENV_SET:-}' TRAIN_SET='$TRAIN_SET' SHIP=${SHIP:-1}"  # the log says what ran
 if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eager): results/check.log
   python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
   tail -n 3 "$RES/check.log"
@@ -89,11 +91,13 @@ resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
-trained | while read -r stage ckpt; do  # package only what this call trained
-  python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
-    && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
-done
-[ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
+if [ "${SHIP:-1}" = 1 ]; then  # SHIP=0 (device_ab.sh with 3-4 runs): the checkpoint alone, shipped here later
+  trained | while read -r stage ckpt; do  # package only what this call trained
+    python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
+      && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
+  done
+  [ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
+fi
 
 if [ "${EVAL:-0}" = 1 ]; then
   ckpt=$(newest_ckpt go2_mbc_stage2)

@@ -32,3 +32,25 @@ def test_ab_trains_one_stage_per_call(tmp_path):
     result = ab(tmp_path, AB_A="seed=1", AB_B="seed=2", S1="60", S2="60")
     assert result.returncode == 2 and "one stage per call" in result.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_ab_needs_a_third_run_before_a_fourth(tmp_path):
+    result = ab(tmp_path, AB_A="seed=1", AB_B="seed=2", AB_D="seed=4")
+    assert result.returncode == 2 and "AB_C" in result.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.parametrize("runs", [2, 4])
+def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_path, runs):
+    # S1 = S2 = 0 trains nothing: what is left is the plumbing (settings per run, files per run)
+    names = "abcd"[:runs]
+    env = {f"AB_{v.upper()}": f"seed={k}" for k, v in enumerate(names)}
+    result = ab(tmp_path, DEVICE="cpu", TRAIN_SET="runner.save_interval=5", TRAIN_C="algorithm.entropy_coef=0.005", **env)
+    assert result.returncode == 0, result.stderr
+    for k, v in enumerate(names):
+        train_set = "runner.save_interval=5 algorithm.entropy_coef=0.005" if v == "c" else "runner.save_interval=5"
+        assert f"[{v}] device_train.sh: S1=0 S2=0 NUM_ENVS=4096 ENV_SET='seed={k}' TRAIN_SET='{train_set}'" in result.stdout
+    files = sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*") if p.is_file())
+    expected = {2: ["a/manifest.json", "a/results.tgz", "b/manifest.json", "b/results.tgz"],
+                4: [f"{v}/results.tgz" for v in names]}[runs]
+    assert files == expected  # 3-4 runs ship nothing (SHIP=0): checkpoint + results.tgz each, 8 files at most
