@@ -71,20 +71,29 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def nanmean(values: torch.Tensor) -> float | None:
+    return None if values.isnan().all() else values.nanmean().item()
+
+
 def summary(traj, drop: int | None) -> dict:
     """Falls (first roll/pitch > 1.3 per robot) before / after the drop, mean x displacement up to each robot's
     first fall, and the share of robots alive at the drop that kept walking: no fall, no stuck window (< 0.1 m in
     2 s, metrics.py) and forward progress, all counted from the drop on."""
     fall = metrics.first_true(metrics.tilted(traj.roll, traj.pitch))
     end = torch.minimum(fall, metrics.first_true(traj.reset))
+    settled = min(int(round(1.0 / traj.dt)), traj.steps)  # gait numbers from 1 s on, past the spawn's settling
     out = {"robots": traj.x.shape[1], "steps": traj.steps, "dt": traj.dt, "drop_step": drop,
            "drop_time_s": None if drop is None else drop * traj.dt,
            "falls_total": int((fall <= traj.steps).sum()), "faults": int(traj.reset.any(dim=0).sum()),
            "mean_x_displacement_m": metrics.x_displacement(traj.x, end).mean().item(),
            "mean_forward_speed_mps": traj.forward_speed[1:].mean().item()}
-    if traj.foot_clearance is not None:  # how high the feet swing, from 1 s on: a blind climb needs them over the riser
-        lift = metrics.foot_lift(traj.foot_clearance, end, start=min(int(round(1.0 / traj.dt)), traj.steps))
-        out["foot_lift_m"] = lift.nanmean().item() if not lift.isnan().all() else None
+    if traj.foot_clearance is not None:  # how high the feet swing: a blind climb needs them over the riser
+        lift = metrics.foot_lift(traj.foot_clearance, end, start=settled)
+        out["foot_lift_m"] = nanmean(lift)
+    if traj.feet_contact is not None:  # a walking gait rarely has all four feet down; a robot that gave up does
+        out["four_feet_down_share"] = nanmean(metrics.healthy_share(traj.feet_contact.all(dim=2), end, settled))
+    if traj.torque_saturated is not None:  # a gait that is short of strength sits at the motors' limits
+        out["torque_saturated_share"] = nanmean(metrics.healthy_share(traj.torque_saturated, end, settled))
     if drop is None:
         return out
     alive = end > drop  # no fall or fault up to and including the drop step

@@ -68,6 +68,15 @@ def foot_lift(clearance: torch.Tensor, fail: torch.Tensor, start: int) -> torch.
     return torch.where(healthy.any(dim=0), peak, torch.nan)
 
 
+def healthy_share(event: torch.Tensor, fail: torch.Tensor, start: int) -> torch.Tensor:
+    """[N] share of the samples from `start` to the first failure at which `event` [T + 1, N] is True; NaN for a
+    robot that failed before `start`."""
+    t = torch.arange(event.shape[0], device=event.device).view(-1, 1)
+    healthy = (t >= start) & (t < fail.view(1, -1))
+    share = (event & healthy).sum(dim=0) / healthy.sum(dim=0).clamp(min=1)
+    return torch.where(healthy.any(dim=0), share, torch.nan)
+
+
 def reached_before_failure(progress: torch.Tensor, target: float, fail: torch.Tensor) -> torch.Tensor:
     """[N] bool: progress [T + 1, N] reached `target` at an index before the first failure."""
     return first_true(progress >= target) < fail

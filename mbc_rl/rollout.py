@@ -98,6 +98,8 @@ class Trajectory:
     origin: torch.Tensor  # [N, 3] spawn tile centres
     qpos: torch.Tensor | None = None  # [T + 1, nq] of the recorded robot (for the video)
     foot_clearance: torch.Tensor | None = None  # [T + 1, N, 4] foot sphere bottom above the ground below it (m)
+    feet_contact: torch.Tensor | None = None  # [T + 1, N, 4] bool: foot contact force above the env's contact force
+    torque_saturated: torch.Tensor | None = None  # [T + 1, N] bool: some joint at 99 % of its torque limit
 
     @property
     def steps(self) -> int:
@@ -121,7 +123,11 @@ class _Recorder:
         self.record_env = record_env
         self.qpos = torch.zeros(steps + 1, env.sim.qpos.shape[1], device=dev) if record_env is not None else None
         self.foot_clearance = torch.zeros(steps + 1, n, 4, device=dev)
+        self.feet_contact = torch.zeros(steps + 1, n, 4, dtype=torch.bool, device=dev)
+        self.torque_saturated = torch.zeros(steps + 1, n, dtype=torch.bool, device=dev)
         self.threshold = env.cfg.rewards.collision_force_threshold
+        self.contact_force = env.cfg.rewards.foot_contact_force
+        self.torque_limits = 0.99 * torch.tensor(env.cfg.control.torque_limits, device=dev)
 
     def state(self, t: int, env, obs, reset: torch.Tensor | None = None) -> None:
         s = self.states
@@ -136,6 +142,8 @@ class _Recorder:
         s["heightmap_absmax"][t] = obs["heightmap"].abs().amax(dim=1)
         s["perception"][t] = env.perception.available
         self.foot_clearance[t] = env.foot_clearance()
+        self.feet_contact[t] = torch.norm(env.foot_forces, dim=2) > self.contact_force
+        self.torque_saturated[t] = (env.sim.torques.abs() >= self.torque_limits).any(dim=1)
         if self.qpos is not None:
             self.qpos[t] = env.sim.qpos[self.record_env]
 
@@ -148,7 +156,8 @@ class _Recorder:
 
     def trajectory(self, env) -> Trajectory:
         return Trajectory(dt=env.dt, **self.states, **self.decisions, origin=env.origins.clone(), qpos=self.qpos,
-                          foot_clearance=self.foot_clearance)
+                          foot_clearance=self.foot_clearance, feet_contact=self.feet_contact,
+                          torque_saturated=self.torque_saturated)
 
 
 def rollout(env, controller: MbcController, steps: int, drop_step: int | None = None, record_env: int | None = None,

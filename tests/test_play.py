@@ -1,6 +1,7 @@
 """play.py: the height map is non-zero before the drop and exactly zero from the drop step on (a fault reset
-cannot bring it back); time arguments; the no-policy message; --viewer without a display; and the headless CLI on
-the CPU with a freshly initialised controller writes its PNG, JSON and (where GL works) MP4, or says why not."""
+cannot bring it back); the gait numbers it records and reports; time arguments; the no-policy message; --viewer
+without a display; and the headless CLI on the CPU with a freshly initialised controller writes its PNG, JSON and
+(where GL works) MP4, or says why not."""
 
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from configs import terrain as layouts
 from mbc_rl import controller as controller_module
-from mbc_rl.controller import random_controller
+from mbc_rl.controller import ControllerStep, random_controller
 from mbc_rl.rollout import Trajectory, make_protocol_env, play_terrain, rollout
 
 REPO = Path(__file__).resolve().parents[1]
@@ -69,6 +71,40 @@ def scripted_trajectory(steps: int = 500, n: int = 4) -> Trajectory:
                       recon_error=decision, familiar=decision.bool(), origin=torch.zeros(n, 3))
 
 
+class ConstantActions:
+    """A controller that holds each robot's action fixed: rollout() needs only these four methods."""
+
+    def __init__(self, actions: torch.Tensor) -> None:
+        self.actions = actions
+
+    def check_obs(self, obs) -> None:
+        pass
+
+    def begin(self, num_envs: int) -> None:
+        pass
+
+    def act(self, obs) -> ControllerStep:
+        n = self.actions.shape[0]
+        zero = torch.zeros_like(self.actions)
+        return ControllerStep(actions=self.actions, a_blind=self.actions, a_percep=zero, joint_targets=zero,
+                              recon_error=torch.zeros(n), familiar=torch.ones(n, dtype=torch.bool))
+
+    def reset_envs(self, dones) -> None:
+        pass
+
+
+def test_the_rollout_records_which_feet_are_down_and_whether_a_motor_is_at_its_limit(one_thread):
+    env = make_protocol_env("go2_mbc", 2, "cpu", layouts.flat(), 40)
+    actions = torch.zeros(2, 12)
+    actions[1] = 10.0  # 2.5 rad past the default pose: Kp 40 asks for 100 N m, beyond every motor's limit
+    traj = rollout(env, ConstantActions(actions), 40)
+    assert not traj.feet_contact[0].any()  # spawned in the air
+    assert traj.feet_contact[-1, 0].all()  # robot 0 holds the default pose: standing on all four feet
+    assert traj.torque_saturated[-1].tolist() == [False, True]
+    assert traj.torque_saturated[2:, 1].all()  # from the step after the first (an action delay may span one)
+    assert not traj.torque_saturated[0].any()  # no torque before the first step
+
+
 def test_the_summary_counts_falls_around_the_drop_and_who_kept_walking():
     play = import_play()
     traj = scripted_trajectory()
@@ -97,6 +133,24 @@ def test_the_summary_reports_how_high_the_feet_swing_until_a_fall():
     assert play.summary(traj, None)["foot_lift_m"] == pytest.approx(0.05)
     traj.foot_clearance = None  # a trajectory without feet (older recordings) has no such key
     assert "foot_lift_m" not in play.summary(traj, None)
+
+
+def test_the_summary_reports_how_often_all_four_feet_are_down_and_a_motor_is_at_its_limit():
+    play = import_play()
+    traj = scripted_trajectory(steps=200, n=2)
+    contact = torch.zeros(201, 2, 4, dtype=torch.bool)
+    contact[:, :, :2] = True  # a trot: two feet down ...
+    contact[:50] = True  # ... after a settling second on all four (not counted)
+    contact[101:, 1] = True  # robot 1 stops with all four feet down from step 101 (2.02 s) on
+    saturated = torch.zeros(201, 2, dtype=torch.bool)
+    saturated[50:60, 0] = True
+    saturated[150:, 1] = True  # after robot 1's fall at step 140: not counted
+    traj.feet_contact, traj.torque_saturated, traj.roll[140:, 1] = contact, saturated, 1.5
+    out = play.summary(traj, None)
+    assert out["four_feet_down_share"] == pytest.approx((0 / 151 + 39 / 90) / 2)
+    assert out["torque_saturated_share"] == pytest.approx((10 / 151 + 0 / 90) / 2)
+    traj.feet_contact = traj.torque_saturated = None
+    assert not {"four_feet_down_share", "torque_saturated_share"} & set(play.summary(traj, None))
 
 
 def test_time_arguments():
