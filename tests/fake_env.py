@@ -1,4 +1,5 @@
-"""A small, fast stand-in for the Go2 env with the same observation contract (docs/DESIGN.md), for learner tests.
+"""A small, fast stand-in for the Go2 env with the same observation contract (docs/DESIGN.md), for learner tests;
+and a controller that holds fixed actions, for rollouts in the real env (zeros: stand in the default pose).
 
 Dynamics are a stable linear system driven by the actions; v_t is a linear function of the recent proprio frames
 (so the estimator can learn it); e_t is per-env, resampled at reset; the height map is a slope or a staircase
@@ -11,6 +12,8 @@ import torch
 from tensordict import TensorDict
 
 from rsl_rl.env import VecEnv
+
+from mbc_rl.controller import ControllerStep
 
 PROPRIO_DIM = 45
 HISTORY = 10
@@ -91,3 +94,25 @@ class FakeLeggedEnv(VecEnv):
             self._reset(dones)
         extras["log"]["/Curriculum/terrain_level"] = torch.tensor(float(self.steps_taken % 5))
         return self.get_observations(), rewards.to(self.device), dones.to(self.device), extras
+
+
+class ConstantActions:
+    """A controller that holds each robot's action fixed: rollout() needs only these four methods."""
+
+    def __init__(self, actions: torch.Tensor) -> None:
+        self.actions = actions
+
+    def check_obs(self, obs) -> None:
+        pass
+
+    def begin(self, num_envs: int) -> None:
+        pass
+
+    def act(self, obs) -> ControllerStep:
+        n = self.actions.shape[0]
+        zero = torch.zeros_like(self.actions)
+        return ControllerStep(actions=self.actions, a_blind=self.actions, a_percep=zero, joint_targets=zero,
+                              recon_error=torch.zeros(n), familiar=torch.ones(n, dtype=torch.bool))
+
+    def reset_envs(self, dones) -> None:
+        pass

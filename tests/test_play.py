@@ -17,8 +17,9 @@ import torch
 
 from configs import terrain as layouts
 from mbc_rl import controller as controller_module
-from mbc_rl.controller import ControllerStep, random_controller
+from mbc_rl.controller import random_controller
 from mbc_rl.rollout import Trajectory, make_protocol_env, play_terrain, rollout
+from tests.fake_env import ConstantActions
 
 REPO = Path(__file__).resolve().parents[1]
 # a 2 x 2 grid of the eval stairs (8 m tiles): a small hfield, quick to build and to render
@@ -69,28 +70,6 @@ def scripted_trajectory(steps: int = 500, n: int = 4) -> Trajectory:
                       forward_speed=zeros + 1.0, command_x=zeros + 1.0, collision=false.clone(), reset=false.clone(),
                       heightmap_absmax=zeros + 0.5, perception=~false, a_blind_norm=decision, a_percep_norm=decision,
                       recon_error=decision, familiar=decision.bool(), origin=torch.zeros(n, 3))
-
-
-class ConstantActions:
-    """A controller that holds each robot's action fixed: rollout() needs only these four methods."""
-
-    def __init__(self, actions: torch.Tensor) -> None:
-        self.actions = actions
-
-    def check_obs(self, obs) -> None:
-        pass
-
-    def begin(self, num_envs: int) -> None:
-        pass
-
-    def act(self, obs) -> ControllerStep:
-        n = self.actions.shape[0]
-        zero = torch.zeros_like(self.actions)
-        return ControllerStep(actions=self.actions, a_blind=self.actions, a_percep=zero, joint_targets=zero,
-                              recon_error=torch.zeros(n), familiar=torch.ones(n, dtype=torch.bool))
-
-    def reset_envs(self, dones) -> None:
-        pass
 
 
 def test_the_rollout_records_which_feet_are_down_and_whether_a_motor_is_at_its_limit(one_thread):
