@@ -121,6 +121,10 @@ class RewardScales:
 class RewardCfg:
     scales: RewardScales = field(default_factory=RewardScales)
     tracking_sigma: float = 0.25  # the table's sigma
+    # the frame the linear-velocity command is tracked in: "base" (legged_gym) or "heading", the world velocity seen
+    # from the heading target, so walking off the heading pays nothing: the paper's "will not be rewarded if they fail
+    # to follow the desired heading" (DESIGN.md, "Rewards"; needs commands.heading_command)
+    tracking_frame: str = "base"
     soft_dof_pos_limit: float = 0.9  # fraction of the joint range counted as "inside"
     collision_force_threshold: float = 0.1  # N: a base/head contact counts above this
     stumble_ratio: float = 4.0  # |F_hor| > 4 |F_ver| ("Feet Stumble")

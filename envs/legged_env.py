@@ -38,6 +38,9 @@ class LeggedEnv(VecEnv):
     def __init__(self, cfg: LeggedEnvCfg, num_envs: int, device: str = "cpu"):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if cfg.rewards.tracking_frame == "heading" and not cfg.commands.heading_command:
+            raise ValueError("rewards.tracking_frame='heading' tracks the command in the heading target's frame, which "
+                             "needs commands.heading_command=True (fix: turn it on, or use tracking_frame='base')")
         wp.init()
         self.cfg = cfg
         self.num_envs = num_envs
@@ -254,6 +257,7 @@ class LeggedEnv(VecEnv):
 
     def _reward_state(self) -> RewardState:
         clearance = self.foot_clearance() if self._track_clearance else None
+        heading_vel = self._lin_vel_in_heading_frame() if self.cfg.rewards.tracking_frame == "heading" else None
         return RewardState(
             base_lin_vel=self.base_lin_vel, base_ang_vel=self.base_ang_vel,
             projected_gravity=self.projected_gravity, commands=self.commands,
@@ -263,8 +267,13 @@ class LeggedEnv(VecEnv):
             last_torques=self.last_torques, foot_forces=self.foot_forces, base_force=self.base_force,
             head_force=self.head_force, terminated=self.terminated, dt=self.dt,
             touchdown=self.touchdown, air_time=self.feet_air_time, foot_clearance=clearance,
-            foot_speed_xy=self.foot_speed_xy,
+            foot_speed_xy=self.foot_speed_xy, lin_vel_heading_xy=heading_vel,
         )
+
+    def _lin_vel_in_heading_frame(self) -> torch.Tensor:
+        """[N, 2] world xy velocity rotated by minus the heading target: x is progress along the commanded heading."""
+        v, c, s = self.sim.qvel[:, 0:2], torch.cos(self.heading_target), torch.sin(self.heading_target)
+        return torch.stack([c * v[:, 0] + s * v[:, 1], c * v[:, 1] - s * v[:, 0]], dim=1)
 
     def _sanitize_faults(self) -> torch.Tensor:
         """Worlds whose state went NaN/inf or blew up (a velocity no Go2 can reach) are put back to the model

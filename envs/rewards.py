@@ -38,13 +38,15 @@ class RewardState:
     air_time: torch.Tensor | None = None  # [N, 4] s the foot has been in the air, this step included
     foot_clearance: torch.Tensor | None = None  # [N, 4] m from each foot to the ground below it (feet_clearance only)
     foot_speed_xy: torch.Tensor | None = None  # [N, 4] m/s horizontal foot speed over the last step (feet_clearance)
+    lin_vel_heading_xy: torch.Tensor | None = None  # [N, 2] world xy velocity in the heading target's frame
 
 
 HIP_JOINTS = slice(0, 12, 3)  # FL, FR, RL, RR hips; a slice, not a list: list indexing copies to the device
 
 
 def _reward_tracking_lin_vel(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
-    err = torch.sum(torch.square(s.commands[:, :2] - s.base_lin_vel[:, :2]), dim=1)
+    vel = s.lin_vel_heading_xy if cfg.tracking_frame == "heading" else s.base_lin_vel[:, :2]
+    err = torch.sum(torch.square(s.commands[:, :2] - vel), dim=1)
     return torch.exp(-err / (2.0 * cfg.tracking_sigma))  # the table's exp(-|.|^2 / 2 sigma)
 
 
@@ -138,6 +140,8 @@ class RewardManager:
             raise KeyError(f"reward weights without a _reward_<name> function: {missing}")
         if not self.scales:
             raise ValueError("every reward weight is zero (fix: give at least one term of RewardCfg.scales a weight)")
+        if cfg.tracking_frame not in ("base", "heading"):
+            raise ValueError(f"rewards.tracking_frame must be 'base' or 'heading', got {cfg.tracking_frame!r}")
         self.functions = {n: globals()[f"_reward_{n}"] for n in self.scales}
         # one [N, K] running sum and one [K] total (dicts of views by name): a few ops per step, not a few per term
         self._scale_vec = torch.tensor(list(self.scales.values()), device=device)

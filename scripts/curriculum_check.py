@@ -1,6 +1,7 @@
 """How the terrain curriculum moves a policy's robots: one episode each in the training env, counting the ended
 episodes that meet the promotion and demotion rules (envs/terrain.py, TerrainCurriculum), overall and split by the
-x command each episode had (forward all along, backward at some time, or standing at some time).
+x command each episode had (forward all along, backward at some time, or standing at some time); and how often the
+robots under a walking command are off their heading (and walk so), with their mean progress along it.
 
     python scripts/curriculum_check.py --checkpoint resources/policies/go2_mbc/stage1.pt --num-envs 64 --steps 1100
     python scripts/curriculum_check.py --type stairs_up --level 4 --steps 1010   # every robot on 0.078 m up stairs
@@ -19,6 +20,7 @@ import torch
 
 import envs
 from configs.overrides import parse_set_args
+from envs.rotations import wrap_to_pi
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
 from mbc_rl.controller import load_controller
 
@@ -30,6 +32,27 @@ def shares(rows: list[dict]) -> dict:
             "ended_before_timeout": round(sum(not r["timeout"] for r in rows) / n, 3),  # falls (or faults)
             "walked_m": round(sum(r["walked"] for r in rows) / n, 3),
             "commanded_m": round(sum(r["commanded"] for r in rows) / n, 2)}
+
+
+OFF_HEADING = 0.5  # rad of heading error
+WALKING = 0.5  # m/s of base-frame forward speed
+
+
+def heading_counts(env) -> torch.Tensor:
+    """This step's [walking-command samples, off the heading, off it while walking, summed progress along it (m/s)]:
+    a robot that walks off its heading earns the base-frame tracking reward without going where it is sent."""
+    cmd = env.commands[:, 0] > 0.0
+    off = cmd & (wrap_to_pi(env.heading_target - env.yaw).abs() > OFF_HEADING)
+    walking = off & (env.base_lin_vel[:, 0] > WALKING)
+    progress = env._lin_vel_in_heading_frame()[:, 0] * cmd
+    return torch.stack([cmd.sum(), off.sum(), walking.sum(), progress.sum()]).float().cpu()
+
+
+def heading_summary(c: torch.Tensor) -> dict:
+    n = max(c[0].item(), 1.0)
+    return {"off_heading_share": round(c[1].item() / n, 3), "off_heading_walking_share": round(c[2].item() / n, 3),
+            "progress_along_heading_mps": round(c[3].item() / n, 3), "off_heading_rad": OFF_HEADING,
+            "walking_mps": WALKING}
 
 
 def action_noise_std(arg: str | None, checkpoint: str, device: str) -> torch.Tensor | None:
@@ -99,11 +122,13 @@ def main() -> None:
     cur.update_masked = counting_update
     obs = env.get_observations()
     ctl.begin(env.num_envs)
+    heading = torch.zeros(4)  # walking-command samples: all, off the heading, off it and walking, progress along it
     for _ in range(args.steps):
         out = ctl.act(obs)
         actions = out.actions if noise_std is None else out.actions + noise_std * torch.randn_like(out.actions)
         obs, _, dones, _ = env.step(actions)
         ctl.reset_envs(dones)
+        heading += heading_counts(env)
         x, new = env.commands[:, 0], dones.bool()
         cmd_lo = torch.where(new, x, torch.minimum(cmd_lo, x))
         cmd_hi = torch.where(new, x, torch.maximum(cmd_hi, x))
@@ -114,6 +139,7 @@ def main() -> None:
         "backward_at_some_time": shares([e for e in ended if e["cmd_lo"] < 0.0]),
         "standing_at_some_time": shares([e for e in ended if e["cmd_lo"] == 0.0 or e["cmd_hi"] == 0.0]),
         "mean_level_before": level_before, "mean_level_after": cur.mean_level().item(),
+        "heading": heading_summary(heading),
     }, indent=2))
 
 

@@ -30,6 +30,7 @@ def test_held_robots_stay_on_their_row_and_are_split_by_command(commands, forwar
     assert out["type"] == "stairs_up" and out["mean_level_before"] == out["mean_level_after"] == 3.0
     assert out["all"]["episodes"] >= 8  # 0.5 s episodes: each robot ends at least two in 60 steps
     assert out["all"]["promoted"] == 0.0  # nobody walks half a tile (4 m) in 0.5 s
+    assert 0.0 <= out["heading"]["off_heading_walking_share"] <= out["heading"]["off_heading_share"] <= 1.0
     assert (out["forward"]["episodes"] == out["all"]["episodes"]) is forward
     assert (out["backward_at_some_time"]["episodes"] == out["all"]["episodes"]) is backward
 
@@ -61,3 +62,19 @@ def test_action_noise_changes_the_walk():
     assert calm["noise_std"] is None and noisy["noise_std"] == "2.0"
     assert calm["all"]["episodes"] >= 8 and noisy["all"]["episodes"] >= 8
     assert noisy["all"]["walked_m"] != calm["all"]["walked_m"]  # the same seed: only the noise differs
+
+
+def test_heading_counts_find_robots_that_walk_off_their_heading():
+    from types import SimpleNamespace
+
+    cc = load_script()
+    env = SimpleNamespace(commands=torch.tensor([[1.0, 0, 0], [1.0, 0, 0], [1.0, 0, 0], [0.0, 0, 0]]),
+                          heading_target=torch.tensor([0.0, 0.0, 3.0, 0.0]), yaw=torch.tensor([0.1, 1.0, -3.0, 2.0]),
+                          base_lin_vel=torch.tensor([[1.0, 0, 0], [1.0, 0, 0], [0.2, 0, 0], [1.0, 0, 0]]),
+                          _lin_vel_in_heading_frame=lambda: torch.tensor([[0.9, 0], [0.5, 0], [0.1, 0], [0.7, 0]]))
+    # robot 0 on its heading; 1 walks 1 rad off it; 2 is 0.28 rad off across the +-pi seam; 3 has no walking command
+    counts = cc.heading_counts(env)
+    torch.testing.assert_close(counts, torch.tensor([3.0, 1.0, 1.0, 1.5]))
+    summary = cc.heading_summary(counts)
+    assert summary["off_heading_share"] == summary["off_heading_walking_share"] == pytest.approx(1 / 3, abs=1e-3)
+    assert summary["progress_along_heading_mps"] == 0.5

@@ -36,6 +36,21 @@ def test_tracking_lin_vel():
     torch.testing.assert_close(R._reward_tracking_lin_vel(s, CFG), expected)
 
 
+def test_tracking_lin_vel_in_the_heading_frame_pays_nothing_for_walking_off_the_heading():
+    cmd = torch.tensor([[1.0, 0.0, 0.0]] * 2)
+    forward = torch.tensor([[1.0, 0.0, 0.0]] * 2)  # both walk 1 m/s straight ahead in their own frame ...
+    s = make_state(commands=cmd, base_lin_vel=forward, lin_vel_heading_xy=torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
+    base = R._reward_tracking_lin_vel(s, CFG)
+    heading = R._reward_tracking_lin_vel(s, RewardCfg(tracking_frame="heading"))
+    torch.testing.assert_close(base, torch.ones(2))  # ... which the base frame pays in full
+    torch.testing.assert_close(heading, torch.tensor([1.0, math.exp(-2.0 / (2 * 0.25))]))  # robot 1 walks across it
+
+
+def test_an_unknown_tracking_frame_is_an_error():
+    with pytest.raises(ValueError, match="tracking_frame"):
+        R.RewardManager(RewardCfg(tracking_frame="world"), 0.02, 2, torch.device("cpu"))
+
+
 def test_tracking_ang_vel():
     s = make_state(commands=torch.tensor([[0, 0, 1.0], [0, 0, 0.0]]), base_ang_vel=torch.tensor([[5, 5, 0.5], [0, 0, 0.0]]))
     torch.testing.assert_close(R._reward_tracking_ang_vel(s, CFG), torch.tensor([math.exp(-0.25 / 0.25), 1.0]))
