@@ -59,11 +59,16 @@ def x_displacement(x: torch.Tensor, fail: torch.Tensor) -> torch.Tensor:
     return healthy_until(x, fail) - x[0]
 
 
+def healthy_window(steps: int, fail: torch.Tensor, start: int) -> torch.Tensor:
+    """[steps, N] bool: the samples from `start` up to (not including) each robot's first failure."""
+    t = torch.arange(steps, device=fail.device).view(-1, 1)
+    return (t >= start) & (t < fail.view(1, -1))
+
+
 def foot_lift(clearance: torch.Tensor, fail: torch.Tensor, start: int) -> torch.Tensor:
     """[N] mean over the feet of each foot's highest clearance (m) over the samples from `start` (past the spawn's
     settling) to the first failure; NaN for a robot that failed before `start`."""
-    t = torch.arange(clearance.shape[0], device=clearance.device).view(-1, 1)
-    healthy = (t >= start) & (t < fail.view(1, -1))  # [T + 1, N]
+    healthy = healthy_window(clearance.shape[0], fail, start)
     peak = clearance.masked_fill(~healthy.unsqueeze(-1), float("-inf")).amax(dim=0).mean(dim=1)
     return torch.where(healthy.any(dim=0), peak, torch.nan)
 
@@ -71,8 +76,7 @@ def foot_lift(clearance: torch.Tensor, fail: torch.Tensor, start: int) -> torch.
 def healthy_share(event: torch.Tensor, fail: torch.Tensor, start: int) -> torch.Tensor:
     """[N] share of the samples from `start` to the first failure at which `event` [T + 1, N] is True; NaN for a
     robot that failed before `start`."""
-    t = torch.arange(event.shape[0], device=event.device).view(-1, 1)
-    healthy = (t >= start) & (t < fail.view(1, -1))
+    healthy = healthy_window(event.shape[0], fail, start)
     share = (event & healthy).sum(dim=0) / healthy.sum(dim=0).clamp(min=1)
     return torch.where(healthy.any(dim=0), share, torch.nan)
 

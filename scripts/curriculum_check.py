@@ -45,7 +45,7 @@ def heading_counts(env) -> torch.Tensor:
     off = cmd & (wrap_to_pi(env.heading_target - env.yaw).abs() > OFF_HEADING)
     walking = off & (env.base_lin_vel[:, 0] > WALKING)
     progress = env._lin_vel_in_heading_frame()[:, 0] * cmd
-    return torch.stack([cmd.sum(), off.sum(), walking.sum(), progress.sum()]).float().cpu()
+    return torch.stack([cmd.sum(), off.sum(), walking.sum(), progress.sum()]).float()
 
 
 def heading_summary(c: torch.Tensor) -> dict:
@@ -122,7 +122,7 @@ def main() -> None:
     cur.update_masked = counting_update
     obs = env.get_observations()
     ctl.begin(env.num_envs)
-    heading = torch.zeros(4)  # walking-command samples: all, off the heading, off it and walking, progress along it
+    heading = torch.zeros(4, device=env.device)  # walking-command samples: all, off heading, off and walking, progress
     for _ in range(args.steps):
         out = ctl.act(obs)
         actions = out.actions if noise_std is None else out.actions + noise_std * torch.randn_like(out.actions)
