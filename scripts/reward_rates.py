@@ -36,6 +36,10 @@ def variant_rewards(env, variant: str) -> RewardManager:
         if getattr(cfg.rewards.scales, term) != 0.0 and getattr(env.cfg.rewards.scales, term) == 0.0:
             raise SystemExit(f"variant {variant!r} weighs {term}, whose {state} the env only keeps when it weighs it "
                              f"too (fix: --set rewards.scales.{term}=<weight>)")
+    if cfg.rewards.tracking_frame == "heading" and env.cfg.rewards.tracking_frame != "heading":
+        raise SystemExit(f"variant {variant!r} tracks in the heading frame, whose velocity the env only computes when "
+                         "it does too (fix: --set rewards.tracking_frame=heading, and a variant "
+                         "rewards.tracking_frame=base for the other side)")
     return RewardManager(cfg.rewards, env.dt, env.num_envs, env.device)
 
 

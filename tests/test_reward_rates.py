@@ -44,3 +44,5 @@ def test_a_variant_weighing_an_untracked_term_names_the_fix(one_thread):
     env = make_protocol_env("go2_mbc", 1, "cpu", layouts.flat(), 5, overrides={"rewards.scales.feet_clearance": 0.0})
     with pytest.raises(SystemExit, match="--set rewards.scales.feet_clearance"):
         script.variant_rewards(env, "rewards.scales.feet_clearance=-1.0")
+    with pytest.raises(SystemExit, match="--set rewards.tracking_frame=heading"):
+        script.variant_rewards(env, "rewards.tracking_frame=heading")
