@@ -257,7 +257,7 @@ class LeggedEnv(VecEnv):
 
     def _reward_state(self) -> RewardState:
         clearance = self.foot_clearance() if self._track_clearance else None
-        heading_vel = self._lin_vel_in_heading_frame() if self.cfg.rewards.tracking_frame == "heading" else None
+        heading_vel = self.lin_vel_in_heading_frame() if self.cfg.rewards.tracking_frame == "heading" else None
         return RewardState(
             base_lin_vel=self.base_lin_vel, base_ang_vel=self.base_ang_vel,
             projected_gravity=self.projected_gravity, commands=self.commands,
@@ -269,11 +269,6 @@ class LeggedEnv(VecEnv):
             touchdown=self.touchdown, air_time=self.feet_air_time, foot_clearance=clearance,
             foot_speed_xy=self.foot_speed_xy, lin_vel_heading_xy=heading_vel,
         )
-
-    def _lin_vel_in_heading_frame(self) -> torch.Tensor:
-        """[N, 2] world xy velocity rotated by minus the heading target: x is progress along the commanded heading."""
-        v, c, s = self.sim.qvel[:, 0:2], torch.cos(self.heading_target), torch.sin(self.heading_target)
-        return torch.stack([c * v[:, 0] + s * v[:, 1], c * v[:, 1] - s * v[:, 0]], dim=1)
 
     def _sanitize_faults(self) -> torch.Tensor:
         """Worlds whose state went NaN/inf or blew up (a velocity no Go2 can reach) are put back to the model
@@ -390,6 +385,11 @@ class LeggedEnv(VecEnv):
 
     def world_velocity(self) -> torch.Tensor:
         return quat_rotate(self.base_quat, self.base_lin_vel)
+
+    def lin_vel_in_heading_frame(self) -> torch.Tensor:
+        """[N, 2] world xy velocity rotated by minus the heading target: x is progress along the commanded heading."""
+        v, c, s = self.sim.qvel[:, 0:2], torch.cos(self.heading_target), torch.sin(self.heading_target)
+        return torch.stack([c * v[:, 0] + s * v[:, 1], c * v[:, 1] - s * v[:, 0]], dim=1)
 
     def foot_clearance(self) -> torch.Tensor:
         """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift

@@ -44,7 +44,7 @@ def heading_counts(env) -> torch.Tensor:
     cmd = env.commands[:, 0] > 0.0
     off = cmd & (wrap_to_pi(env.heading_target - env.yaw).abs() > OFF_HEADING)
     walking = off & (env.base_lin_vel[:, 0] > WALKING)
-    progress = env._lin_vel_in_heading_frame()[:, 0] * cmd
+    progress = env.lin_vel_in_heading_frame()[:, 0] * cmd
     return torch.stack([cmd.sum(), off.sum(), walking.sum(), progress.sum()]).float()
 
 

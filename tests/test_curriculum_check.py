@@ -71,7 +71,7 @@ def test_heading_counts_find_robots_that_walk_off_their_heading():
     env = SimpleNamespace(commands=torch.tensor([[1.0, 0, 0], [1.0, 0, 0], [1.0, 0, 0], [0.0, 0, 0]]),
                           heading_target=torch.tensor([0.0, 0.0, 3.0, 0.0]), yaw=torch.tensor([0.1, 1.0, -3.0, 2.0]),
                           base_lin_vel=torch.tensor([[1.0, 0, 0], [1.0, 0, 0], [0.2, 0, 0], [1.0, 0, 0]]),
-                          _lin_vel_in_heading_frame=lambda: torch.tensor([[0.9, 0], [0.5, 0], [0.1, 0], [0.7, 0]]))
+                          lin_vel_in_heading_frame=lambda: torch.tensor([[0.9, 0], [0.5, 0], [0.1, 0], [0.7, 0]]))
     # robot 0 on its heading; 1 walks 1 rad off it; 2 is 0.28 rad off across the +-pi seam; 3 has no walking command
     counts = cc.heading_counts(env)
     torch.testing.assert_close(counts, torch.tensor([3.0, 1.0, 1.0, 1.5]))
