@@ -151,8 +151,12 @@ class RewardManager:
         self.finished_sums = {n: self._finished[k] for k, n in enumerate(self.scales)}
         self.finished_count = torch.zeros((), device=device)
 
+    def terms(self, s: RewardState) -> torch.Tensor:
+        """[N, K] each weighted term (weight * value * dt) in the order of `scales`, kept nowhere."""
+        return torch.stack([fn(s, self.cfg) for fn in self.functions.values()], dim=1) * self._scale_vec
+
     def compute(self, s: RewardState) -> torch.Tensor:
-        terms = torch.stack([fn(s, self.cfg) for fn in self.functions.values()], dim=1) * self._scale_vec
+        terms = self.terms(s)
         self._sums += terms
         total = terms.sum(dim=1)
         if self.cfg.only_positive_rewards:

@@ -61,7 +61,7 @@ def reward_rates(env, controller, steps: int, variants: list[str], settle_steps:
             stalled = (s.base_lin_vel[:, 0] < STALL_SPEED) & ~ended
             masks = {"stalled": stalled.float(), "moving": (~stalled & ~ended).float()}
             for v, m in managers.items():
-                terms = torch.stack([fn(s, m.cfg) for fn in m.functions.values()], dim=1) * m._scale_vec
+                terms = m.terms(s)
                 for k, w in masks.items():
                     sums[v][k] += (terms * w[:, None]).sum(dim=0)
             for k, w in masks.items():
