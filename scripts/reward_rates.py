@@ -53,7 +53,7 @@ def reward_rates(env, controller, steps: int, variants: list[str], settle_steps:
     rule, step = TerminationCfg(), {"t": 0}  # training's failure rule
     own_compute = env.rewards.compute
 
-    def scored(s):  # the env's call, with the same state scored by every variant (no state is read twice)
+    def scored(s):  # wraps the env's own call: every variant scores the very state the env rewards
         step["t"] += 1
         ended.logical_or_((env.roll.abs() > rule.max_roll) | (env.pitch.abs() > rule.max_pitch)
                           | (torch.norm(s.base_force, dim=1) > rule.base_contact_force))
