@@ -81,7 +81,7 @@ def summary(traj, drop: int | None) -> dict:
     2 s, metrics.py) and forward progress, all counted from the drop on."""
     fall = metrics.first_true(metrics.tilted(traj.roll, traj.pitch))
     end = torch.minimum(fall, metrics.first_true(traj.reset))
-    settled = min(int(round(1.0 / traj.dt)), traj.steps)  # gait numbers from 1 s on, past the spawn's settling
+    settled = min(metrics.window_steps(traj.dt, 1.0), traj.steps)  # gait numbers from 1 s on, past the settling
     out = {"robots": traj.x.shape[1], "steps": traj.steps, "dt": traj.dt, "drop_step": drop,
            "drop_time_s": None if drop is None else drop * traj.dt,
            "falls_total": int((fall <= traj.steps).sum()), "faults": int(traj.reset.any(dim=0).sum()),

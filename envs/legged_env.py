@@ -20,7 +20,7 @@ import warp as wp
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from configs.env import JOINT_NAMES, LeggedEnvCfg
+from configs.env import JOINT_NAMES, LeggedEnvCfg, TerminationCfg
 from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler
 from envs.randomization import NUM_ENV_PARAMS, DomainRandomizer
 from envs.rewards import RewardManager, RewardState
@@ -245,11 +245,16 @@ class LeggedEnv(VecEnv):
         kick = self.randomizer.push_velocity(self.num_envs) * due.float().unsqueeze(1)
         self.sim.qvel[:, 0:2] += kick  # a velocity impulse on the base, legged_gym style
 
-    def _check_termination(self) -> None:
-        t = self.cfg.termination
+    def fell(self, rule: TerminationCfg | None = None) -> torch.Tensor:
+        """[N] bool: the failure rule (the env's own, or another, e.g. training's inside the play env) holds now."""
+        t = rule or self.cfg.termination
         fell = (torch.abs(self.roll) > t.max_roll) | (torch.abs(self.pitch) > t.max_pitch)
         if t.base_contact:
             fell |= torch.norm(self.base_force, dim=1) > t.base_contact_force
+        return fell
+
+    def _check_termination(self) -> None:
+        fell = self.fell()
         # a world reset for a simulator fault ends its episode without a failure penalty
         self.time_out_buf = (self.episode_length_buf >= self.max_episode_length) | self.non_finite
         self.terminated = fell & ~self.time_out_buf

@@ -22,6 +22,7 @@ import torch
 from configs.env import TerminationCfg
 from configs.overrides import apply_overrides, parse_set_args
 from envs.rewards import RewardManager
+from mbc_rl import metrics
 from mbc_rl.controller import load_controller
 from mbc_rl.rollout import make_protocol_env, play_terrain, rollout
 
@@ -55,8 +56,7 @@ def reward_rates(env, controller, steps: int, variants: list[str], settle_steps:
 
     def scored(s):  # wraps the env's own call: every variant scores the very state the env rewards
         step["t"] += 1
-        ended.logical_or_((env.roll.abs() > rule.max_roll) | (env.pitch.abs() > rule.max_pitch)
-                          | (torch.norm(s.base_force, dim=1) > rule.base_contact_force))
+        ended.logical_or_(env.fell(rule))
         if step["t"] > settle_steps:
             stalled = (s.base_lin_vel[:, 0] < STALL_SPEED) & ~ended
             masks = {"stalled": stalled.float(), "moving": (~stalled & ~ended).float()}
@@ -101,7 +101,7 @@ def main() -> None:
     torch.set_num_threads(1)
     env = make_protocol_env("go2_mbc", args.num_envs, args.device, play_terrain(args.terrain), args.steps,
                             overrides=parse_set_args(args.env_set))
-    settle = min(int(round(1.0 / env.dt)), args.steps)  # from 1 s on, past the spawn's fall onto its feet
+    settle = min(metrics.window_steps(env.dt, 1.0), args.steps)  # from 1 s on, past the spawn's fall onto its feet
     out = reward_rates(env, load_controller(args.checkpoint, args.device), args.steps, args.variant, settle)
     print(json.dumps({"checkpoint": args.checkpoint, "terrain": args.terrain, "robots": args.num_envs,
                       "steps": args.steps, **out}, indent=2))
