@@ -6,6 +6,7 @@
     python train.py --task go2_mbc --stage 2                          # from the latest stage-1 checkpoint
     python train.py --task go2_mbc --stage 2 --stage1-checkpoint logs/go2_mbc/<run>/model_10000.pt
     python train.py --task go2_mbc --stage 2 --resume
+    python train.py --task go2_mbc --stage 2 --init-weights resources/policies/go2_mbc/stage2.pt  # go on from shipped
     torchrun --standalone --nproc_per_node=4 train.py --task go2_mbc --stage 1 --distributed   # one GPU per rank
 
 Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (TensorBoard events, model_<k>.pt, configs); the experiment
@@ -45,8 +46,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--resume", action="store_true", help="continue a run: iterations, weights, optimizers, VAE")
     p.add_argument("--checkpoint", default=None, help="with --resume: a model_<k>.pt path or an iteration k")
     p.add_argument("--init-weights", default=None, metavar="PATH",
-                   help="stage 1, new run: start the networks and VAE from a (weights-only) stage-1 file, "
-                        "e.g. resources/policies/go2_mbc/stage1.pt")
+                   help="new run: start the networks and VAE from a (weights-only) file of the same stage, "
+                        "e.g. resources/policies/go2_mbc/stage<k>.pt; fresh optimizers")
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
                    help="env config override, e.g. --set terrain.num_rows=2 (repeatable)")
     p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
@@ -66,6 +67,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--checkpoint selects what --resume continues: add --resume")
     if args.stage1_checkpoint is not None and (args.stage != 2 or args.resume):
         p.error("--stage1-checkpoint starts a new stage-2 run (a resumed run continues from its own checkpoint)")
+    if args.init_weights is not None and (args.resume or args.stage1_checkpoint is not None):
+        p.error("--init-weights starts a new run from a file's networks: drop --resume / --stage1-checkpoint")
+    if args.init_weights is not None and not Path(args.init_weights).is_file():
+        p.error(f"--init-weights {args.init_weights}: no such file (the shipped ones: resources/policies/go2_mbc/)")
     return args
 
 
@@ -164,6 +169,7 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
         needs_stage1,
         resolve_stage1_checkpoint,
     )
+    from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT
 
     cfg.seed = cfg.seed if args.seed is None else args.seed
     rank = global_rank()
@@ -176,10 +182,14 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
                                         run_name=args.run_name or None)
         adopt_architecture(train_dict, load_checkpoint(checkpoint, map_location="cpu"))
         log_dir = checkpoint.parent
+    elif args.init_weights:  # both agents, their critics, the VAE and tau from a stage-2 file (e.g. the shipped one)
+        init = load_checkpoint(args.init_weights, map_location="cpu")
+        if init.get("format") != MULTI_AGENT_FORMAT:
+            raise SystemExit(f"[train] {args.init_weights} is not a stage-2 file (format {init.get('format')!r}): "
+                             "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead")
+        adopt_architecture(train_dict, init)
+        log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
     else:
-        if args.init_weights:
-            raise SystemExit("[train] --init-weights is for stage 1; stage 2 starts from --stage1-checkpoint PATH "
-                             "(a shipped resources/policies/go2_mbc/stage1.pt works too)")
         if needs_stage1(train_dict):  # found before the env is built, so a missing one fails fast
             try:
                 stage1 = resolve_stage1_checkpoint(args.log_dir, cfg.stage1_experiment_name, args.stage1_checkpoint)
@@ -195,6 +205,11 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     if checkpoint is not None:
         runner.load(str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
+    elif args.init_weights:
+        # as in stage 1: the iteration count carries on (history-encoder cadence); the curriculum starts afresh
+        runner.load(args.init_weights, load_cfg={"actor": True, "critic": True, "iteration": True, "optimizer": False})
+        say(f"[train] both agents from {args.init_weights} (iteration {runner.current_learning_iteration}), "
+            "fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)

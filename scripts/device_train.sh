@@ -11,7 +11,8 @@
 # training. TRAIN_SET="KEY=VALUE ..." adds --train-set
 # overrides to both stages, ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
 # SHIP=0 leaves stage<k>.pt and manifest.json out of $OUT (scripts/device_ab.sh, 3-4 runs: 8 files back in all).
-# STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR).
+# STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR); INIT_WEIGHTS2: stage 2
+# goes on from this stage-2 file's networks instead (e.g. the shipped stage2.pt; fresh optimizers).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
 # 8 files, so $OUT holds: stage<k>.pt (shipped weights, scripts/ship_policy.py) and manifest.json, the newest full
 # checkpoint of each stage trained (<exp>.pt, resumable; in parts when over 16 MB), and results.tgz (console logs,
@@ -27,6 +28,9 @@ set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
 OUT=${OUT:-out}; RES=$(mktemp -d)/results; mkdir -p "$RES" "$LOG" "$OUT"  # results/ reaches $OUT as results.tgz
 TRAIN_SET=${TRAIN_SET:-}
+if [ -n "${STAGE1_CKPT:-}" ] && [ -n "${INIT_WEIGHTS2:-}" ]; then
+  echo "device_train.sh: STAGE1_CKPT starts stage 2 afresh, INIT_WEIGHTS2 goes on from a stage-2 file: set one" >&2; exit 2
+fi
 echo "device_train.sh: S1=$S1 S2=$S2 NUM_ENVS=$N ENV_SET='${ENV_SET:-}' TRAIN_SET='$TRAIN_SET' SHIP=${SHIP:-1}"  # the log says what ran
 if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eager): results/check.log
   python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
@@ -88,6 +92,7 @@ train_stage() {  # train_stage K EXP SECONDS ARGS...: a call cut short (time lim
 [ "$S1" -gt 0 ] && train_stage 1 go2_mbc "$S1" "${train[@]}" "${resume[@]}"
 resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
 [ -n "${STAGE1_CKPT:-}" ] && [ "${RESUME2:-0}" != 1 ] && resume2=(--stage1-checkpoint "$STAGE1_CKPT")  # e.g. the shipped stage1.pt
+[ -n "${INIT_WEIGHTS2:-}" ] && [ "${RESUME2:-0}" != 1 ] && resume2=(--init-weights "$INIT_WEIGHTS2")  # e.g. the shipped stage2.pt
 [ "$S2" -gt 0 ] && train_stage 2 go2_mbc_stage2 "$S2" "${train[@]}" "${resume2[@]}"
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)

@@ -54,3 +54,11 @@ def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_
     expected = {2: ["a/manifest.json", "a/results.tgz", "b/manifest.json", "b/results.tgz"],
                 4: [f"{v}/results.tgz" for v in names]}[runs]
     assert files == expected  # 3-4 runs ship nothing (SHIP=0): checkpoint + results.tgz each, 8 files at most
+
+
+def test_train_takes_one_stage2_start(tmp_path):
+    result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=60,
+                            env={**os.environ, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
+                                 "STAGE1_CKPT": "a.pt", "INIT_WEIGHTS2": "b.pt", "S2": "60"})
+    assert result.returncode == 2 and "set one" in result.stderr
+    assert not (tmp_path / "runs" / "go2_mbc_stage2").exists()  # nothing trained

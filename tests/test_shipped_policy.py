@@ -45,3 +45,40 @@ def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):
     # iteration 160 is a history-encoder iteration: PPO leaves the backbone as shipped
     key = next(k for k in start["actor_state_dict"] if k.startswith("mlp.") and k.endswith("weight"))
     torch.testing.assert_close(state["actor_state_dict"][key], start["actor_state_dict"][key].float())
+
+
+def test_train_py_init_weights_goes_on_from_the_shipped_stage2(tmp_path):
+    import subprocess
+    import sys
+
+    tiny = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=7", "--set", "terrain.tile_size=4.0",
+            "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
+    shipped = DEST / json.loads((DEST / "manifest.json").read_text())["stage2"]["file"]
+    cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", "2", "--num-envs", "8", "--device", "cpu",
+           "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    start = torch.load(shipped, map_location="cpu", weights_only=False)
+    (ckpt,) = sorted(tmp_path.glob("go2_mbc_stage2/*/model_*.pt"))
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert state["iter"] == start["iter"] + 1 and state["tau"] == pytest.approx(start["tau"])
+    for key, value in start["vae_state_dict"].items():  # the gate's VAE stays frozen
+        torch.testing.assert_close(state["vae_state_dict"][key], value.float())
+    # one update of fresh optimizers moves each weight by about lr x steps: far less than a new init's spread
+    for agent in ("blind", "percep"):
+        for part in ("actor_state_dict", "critic_state_dict"):
+            for key, value in start[agent][part].items():
+                torch.testing.assert_close(state[agent][part][key], value.float(), atol=0.02, rtol=0.0)
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--stage", "2", "--init-weights", str(DEST / "stage1.pt")], "--stage1-checkpoint"),  # a stage-1 file
+    (["--stage", "2", "--init-weights", "nowhere/stage2.pt"], "no such file"),
+    (["--stage", "2", "--resume", "--init-weights", str(DEST / "stage2.pt")], "drop --resume"),
+])
+def test_train_py_init_weights_bad_input_is_a_clear_error(extra, message, capsys, tmp_path):
+    import train
+
+    with pytest.raises(SystemExit) as exit_info:
+        train.main(["--task", "go2_mbc", "--device", "cpu", "--log-dir", str(tmp_path), *extra])
+    assert message in str(exit_info.value) + capsys.readouterr().err
