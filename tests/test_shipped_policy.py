@@ -27,20 +27,26 @@ def test_shipped_stage1_loads_and_matches_its_manifest():
     assert actions.shape == (3, 12) and torch.isfinite(actions).all()
 
 
-def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):
+def train_one_iteration_from_shipped(tmp_path, stage: int, num_cols: int, num_envs: int) -> tuple[dict, dict]:
+    """train.py --init-weights <shipped stage-k file> for one iteration on a tiny terrain: (shipped, new checkpoint)."""
     import subprocess
     import sys
 
-    tiny = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=4", "--set", "terrain.tile_size=4.0",
+    tiny = ["--set", "terrain.num_rows=2", "--set", f"terrain.num_cols={num_cols}", "--set", "terrain.tile_size=4.0",
             "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
-    shipped = DEST / json.loads((DEST / "manifest.json").read_text())["stage1"]["file"]
-    cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", "1", "--num-envs", "4", "--device", "cpu",
-           "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny]
+    shipped = DEST / json.loads((DEST / "manifest.json").read_text())[f"stage{stage}"]["file"]
+    cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", str(stage), "--num-envs", str(num_envs),
+           "--device", "cpu", "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stderr[-2000:]
-    start = torch.load(shipped, map_location="cpu", weights_only=False)
-    (ckpt,) = sorted(tmp_path.glob("go2_mbc/*/model_*.pt"))
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    experiment = "go2_mbc" if stage == 1 else "go2_mbc_stage2"
+    (ckpt,) = sorted(tmp_path.glob(f"{experiment}/*/model_*.pt"))
+    return (torch.load(shipped, map_location="cpu", weights_only=False),
+            torch.load(ckpt, map_location="cpu", weights_only=False))
+
+
+def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):
+    start, state = train_one_iteration_from_shipped(tmp_path, stage=1, num_cols=4, num_envs=4)
     assert state["iter"] == start["iter"] + 1  # the iteration count (ROA ramp, cadence) carries on
     # iteration 160 is a history-encoder iteration: PPO leaves the backbone as shipped
     key = next(k for k in start["actor_state_dict"] if k.startswith("mlp.") and k.endswith("weight"))
@@ -48,19 +54,7 @@ def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):
 
 
 def test_train_py_init_weights_goes_on_from_the_shipped_stage2(tmp_path):
-    import subprocess
-    import sys
-
-    tiny = ["--set", "terrain.num_rows=2", "--set", "terrain.num_cols=7", "--set", "terrain.tile_size=4.0",
-            "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
-    shipped = DEST / json.loads((DEST / "manifest.json").read_text())["stage2"]["file"]
-    cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", "2", "--num-envs", "8", "--device", "cpu",
-           "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    start = torch.load(shipped, map_location="cpu", weights_only=False)
-    (ckpt,) = sorted(tmp_path.glob("go2_mbc_stage2/*/model_*.pt"))
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    start, state = train_one_iteration_from_shipped(tmp_path, stage=2, num_cols=7, num_envs=8)
     assert state["iter"] == start["iter"] + 1 and state["tau"] == pytest.approx(start["tau"])
     for key, value in start["vae_state_dict"].items():  # the gate's VAE stays frozen
         torch.testing.assert_close(state["vae_state_dict"][key], value.float())
