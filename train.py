@@ -117,9 +117,15 @@ def write_json(path: Path, obj) -> None:
 def run_stage1(args: argparse.Namespace, cfg) -> Path:
     """Stage 1: the ROA blind agent and the height-map VAE on the stage-1 terrains (RoaRunner)."""
     import envs
-    from mbc_rl.checkpoint import new_run_dir, resolve_checkpoint
+    from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, new_run_dir, resolve_checkpoint
     from mbc_rl.distributed import from_rank0, global_rank
     from mbc_rl.runners.roa_runner import RoaRunner
+
+    if args.init_weights:  # the wrong stage's file fails before the env is built
+        fmt = load_checkpoint(args.init_weights, map_location="cpu").get("format")
+        if fmt != CHECKPOINT_FORMAT:
+            raise SystemExit(f"[train] {args.init_weights} is not a stage-1 file (format {fmt!r}): a stage-2 file "
+                             "goes on with --stage 2 --init-weights PATH")
 
     cfg.seed = cfg.seed if args.seed is None else args.seed
     rank = global_rank()

@@ -67,6 +67,7 @@ def test_train_py_init_weights_goes_on_from_the_shipped_stage2(tmp_path):
 
 @pytest.mark.parametrize("extra, message", [
     (["--stage", "2", "--init-weights", str(DEST / "stage1.pt")], "--stage1-checkpoint"),  # a stage-1 file
+    (["--stage", "1", "--init-weights", str(DEST / "stage2.pt")], "--stage 2 --init-weights"),  # a stage-2 file
     (["--stage", "2", "--init-weights", "nowhere/stage2.pt"], "no such file"),
     (["--stage", "2", "--resume", "--init-weights", str(DEST / "stage2.pt")], "drop --resume"),
 ])
