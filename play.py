@@ -9,6 +9,7 @@ headless; a corner square is green while perception is on, red after the drop), 
 command, roll / pitch, |a_blind| and |a_percep|, the VAE gate E <= tau, drop marked) and play.json (falls before /
 after the drop, mean x displacement, fraction still walking forward after the drop). Without --checkpoint / --run
 it uses the shipped policy (resources/policies/go2_mbc/, manifest: stage 2, else stage 1) or says how to train one.
+--percep-off-after-drop (an ablation) also zeroes the perceptive agent's action from the drop on: the blind agent alone.
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add_controller_args(p)
     p.add_argument("--drop-heightmap-at", type=parse_time, default=None, metavar="TIME",
                    help="'5s' or a step count; default: perception stays on")
+    p.add_argument("--percep-off-after-drop", action="store_true",
+                   help="ablation: from the drop on the perceptive agent's action is zero too (the blind agent alone)")
     p.add_argument("--terrain", default="stairs", choices=TERRAINS)
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--duration", type=parse_time, default=parse_time("20s"), metavar="TIME", help="'20s' or steps")
@@ -66,6 +69,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.drop_heightmap_at is not None and not 0 <= args.drop_heightmap_at <= args.duration:
         p.error(f"--drop-heightmap-at ({args.drop_heightmap_at} steps) must lie within --duration "
                 f"({args.duration} steps)")
+    if args.percep_off_after_drop and args.drop_heightmap_at is None:
+        p.error("--percep-off-after-drop needs --drop-heightmap-at TIME (when to switch the perceptive agent off)")
     if not 0 <= args.video_env < args.num_envs:
         p.error(f"--video-env must be in [0, {args.num_envs})")
     return args
@@ -187,7 +192,8 @@ def main(argv: list[str] | None = None) -> dict:
         raise SystemExit(f"[play] the env's policy step is {env.dt} s, times were parsed at {POLICY_DT} s")
     print(f"[play] {controller.source}; {args.num_envs} robots on {args.terrain}, {args.duration} steps "
           f"({args.duration * env.dt:.1f} s) on {args.device}; "
-          + ("perception stays on" if drop is None else f"height map dropped at step {drop} ({drop * env.dt:.2f} s)"),
+          + ("perception stays on" if drop is None else f"height map dropped at step {drop} ({drop * env.dt:.2f} s)")
+          + (", perceptive agent off from then on" if args.percep_off_after_drop else ""),
           flush=True)
     viewer = None
     if args.viewer:
@@ -198,7 +204,8 @@ def main(argv: list[str] | None = None) -> dict:
         except RuntimeError as error:
             raise SystemExit(f"[play] {error}") from None
     try:
-        traj = rollout(env, controller, args.duration, drop_step=drop, record_env=args.video_env, on_step=viewer)
+        traj = rollout(env, controller, args.duration, drop_step=drop, record_env=args.video_env, on_step=viewer,
+                       percep_off_at_drop=args.percep_off_after_drop)
     finally:
         if viewer is not None:
             viewer.close()
@@ -206,6 +213,7 @@ def main(argv: list[str] | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     command = shlex.join(["python", "play.py", *(sys.argv[1:] if argv is None else argv)])
     result = {"controller": controller.source, "terrain": args.terrain, "device": args.device,
+              "percep_after_drop": None if drop is None else ("off" if args.percep_off_after_drop else "on"),
               **summary(traj, drop), "command": command}
     plot(traj, drop, args.video_env, out / "play.png",
          f"{controller.source}\n{args.terrain}, {args.num_envs} robots, x command 1 m/s")

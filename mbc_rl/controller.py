@@ -52,10 +52,11 @@ class DeployController(nn.Module):
     def forward(self, proprio: torch.Tensor, proprio_history: torch.Tensor, heightmap: torch.Tensor,
                 last_a_percep: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         actions, a_percep = self.policy(proprio, proprio_history, heightmap, last_a_percep)
-        # the env's own formula (LeggedEnv.step): clip, scale, offset from the default pose
-        targets = self.default_joint_pos + self.action_scale * torch.clamp(actions, -self.clip_actions,
-                                                                           self.clip_actions)
-        return targets, actions, a_percep
+        return self.joint_targets(actions), actions, a_percep
+
+    def joint_targets(self, actions: torch.Tensor) -> torch.Tensor:
+        """The env's own formula (LeggedEnv.step): clip, scale, offset from the default pose."""
+        return self.default_joint_pos + self.action_scale * torch.clamp(actions, -self.clip_actions, self.clip_actions)
 
     def dummy_inputs(self, batch: int = 1) -> tuple[torch.Tensor, ...]:
         proprio, history, heightmap, last = self.policy.get_dummy_inputs()
@@ -87,14 +88,16 @@ class MbcController(nn.Module):
         self.obs_shapes = {k: tuple(v) for k, v in obs_shapes.items()}
         self.source = source
         self.last_a_percep: torch.Tensor | None = None
+        self.percep_on = True  # False: the robot applies the blind agent's action alone (an ablation, play.py)
 
     @property
     def device(self) -> torch.device:
         return self.deploy.default_joint_pos.device
 
     def begin(self, num_envs: int) -> None:
-        """Start N fresh episodes: a_percep_{t-1} = 0."""
+        """Start N fresh episodes: a_percep_{t-1} = 0, both agents on."""
         self.last_a_percep = torch.zeros(num_envs, self.deploy.policy.blind.percep_action_dim, device=self.device)
+        self.percep_on = True
 
     def check_obs(self, obs: TensorDict) -> None:
         """A clear error when the env's observation groups differ from the ones the agents were built for."""
@@ -111,6 +114,9 @@ class MbcController(nn.Module):
         heightmap = obs["heightmap"]
         targets, actions, a_percep = self.deploy(obs["proprio"], obs["proprio_history"], heightmap,
                                                  self.last_a_percep)
+        if not self.percep_on:  # the perceptive agent switched off: the blind agent sees and applies a_percep = 0
+            actions, a_percep = actions - a_percep, torch.zeros_like(a_percep)
+            targets = self.deploy.joint_targets(actions)
         self.last_a_percep = a_percep
         errors = self.vae.reconstruction_error(heightmap)
         return ControllerStep(actions=actions, a_blind=actions - a_percep, a_percep=a_percep, joint_targets=targets,

@@ -161,15 +161,17 @@ class _Recorder:
 
 
 def rollout(env, controller: MbcController, steps: int, drop_step: int | None = None, record_env: int | None = None,
-            on_step: Callable[[int, object], None] | None = None) -> Trajectory:
+            on_step: Callable[[int, object], None] | None = None, percep_off_at_drop: bool = False) -> Trajectory:
     """Run the controller for `steps` policy steps; from `drop_step` on every observation's height map is zero
-    (the env must have been built with the same drop_step, see protocol_env_cfg)."""
+    (the env must have been built with the same drop_step, see protocol_env_cfg), and with `percep_off_at_drop`
+    the perceptive agent's action is zero too, so the blind agent walks alone."""
     obs = env.get_observations()
     controller.check_obs(obs)
     controller.begin(env.num_envs)
     rec = _Recorder(env, steps, record_env)
     if drop_step is not None and drop_step <= 0:
         env.set_heightmap_available(torch.zeros(env.num_envs, dtype=torch.bool, device=env.device))
+        controller.percep_on = not percep_off_at_drop
     rec.state(0, env, obs)
     for t in range(steps):
         out = controller.act(obs)
@@ -177,6 +179,7 @@ def rollout(env, controller: MbcController, steps: int, drop_step: int | None = 
         if drop_step is not None and t + 1 == drop_step:
             # the observation this step returns is the first dark one; the switch keeps it dark for good
             env.set_heightmap_available(torch.zeros(env.num_envs, dtype=torch.bool, device=env.device))
+            controller.percep_on = not percep_off_at_drop
         obs, _, dones, _ = env.step(out.actions)
         controller.reset_envs(dones)
         rec.state(t + 1, env, obs, reset=dones.bool())

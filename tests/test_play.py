@@ -55,6 +55,24 @@ def test_the_height_map_is_exactly_zero_from_the_drop_step_on(drop, one_thread):
     assert (traj.a_percep_norm > 0).all()  # the perceptive agent acts on what it sees
 
 
+def test_the_ablation_switches_the_perceptive_agent_off_at_the_drop(one_thread):
+    steps, drop = 10, 4
+    env = make_protocol_env("go2_mbc", 3, "cpu", play_terrain("stairs"), steps, drop_step=drop, overrides=TINY)
+    controller = random_controller()
+    traj = rollout(env, controller, steps, drop_step=drop, percep_off_at_drop=True)
+    assert (traj.a_percep_norm[:drop] > 0).all()  # both agents act while the map is on
+    assert (traj.a_percep_norm[drop:] == 0).all() and (traj.a_blind_norm[drop:] > 0).all()
+    assert (controller.last_a_percep == 0).all()  # the blind agent is fed a_percep = 0 too
+    controller.begin(3)
+    assert controller.percep_on  # a new rollout starts with both agents on
+
+
+def test_the_ablation_needs_a_drop_time():
+    play = import_play()
+    with pytest.raises(SystemExit):
+        play.parse_args(["--percep-off-after-drop"])
+
+
 def test_the_map_stays_on_without_a_drop(one_thread):
     env = make_protocol_env("go2_mbc", 2, "cpu", play_terrain("stairs"), 6, overrides=TINY)
     traj = rollout(env, random_controller(), 6)
