@@ -3,7 +3,8 @@
 # if set, AB_C and AB_D ("KEY=VALUE ...") are the runs' ENV_SET; TRAIN_A .. TRAIN_D (optional) add each run's own
 # TRAIN_SET to the shared one. Every other variable (S1 or S2, INIT_WEIGHTS, RESUME, PLAY, ...) is shared. Each run
 # works in its own copy of the tree (shipping writes resources/) with its own LOG_DIR, and returns its files under
-# $OUT/<run>: 4 each for two runs, the 8 a device call brings back; with three or four, only the resumable checkpoint
+# $OUT/<run>: 4 each for two runs, the 8 a device call brings back (stage 2: weights, manifest, results.tgz; the
+# resumable checkpoint, 2 parts, stays on the device); with three or four, only the resumable checkpoint
 # and results.tgz (SHIP=0: scripts/ship_policy.py makes stage<k>.pt from the checkpoint here).
 #   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=480 AB_A="terrain.max_init_level=9" \
 #     AB_B="terrain.max_init_level=9 rewards.scales.feet_clearance=-2.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
@@ -32,4 +33,11 @@ run() {  # run V: run V with its own ENV_SET (AB_<V>) and TRAIN_SET (the shared 
 pids=()
 for v in "${runs[@]}"; do run "$v" & pids+=($!); done
 wait "${pids[@]}"
+# a shipped stage-2 run returns 5 files (its resumable checkpoint is 2 parts): over 8 with two runs, drop the parts of
+# runs that shipped their weights (the checkpoint stays under LOG_DIR for RESUME2=1 on the warm machine)
+if [ "$(find "$OUT" -type f | wc -l)" -gt 8 ]; then
+  for v in "${runs[@]}"; do
+    [ -f "$OUT/$v/stage2.pt" ] && rm -f "$OUT/$v/go2_mbc_stage2.pt.part_"* && echo "[$v] resumable parts left on the device"
+  done
+fi
 cd "$root" && for v in "${runs[@]}"; do ls -la "$OUT/$v"; done

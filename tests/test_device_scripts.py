@@ -56,6 +56,17 @@ def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_
     assert files == expected  # 3-4 runs ship nothing (SHIP=0): checkpoint + results.tgz each, 8 files at most
 
 
+def test_ab_of_two_shipped_stage2_runs_returns_their_weights_not_their_resumable_parts(tmp_path):
+    for v in "ab":  # what two shipped stage-2 runs leave: weights, 2 checkpoint parts (results.tgz and manifest follow)
+        (tmp_path / "out" / v).mkdir(parents=True)
+        for name in ("stage2.pt", "go2_mbc_stage2.pt.part_aa", "go2_mbc_stage2.pt.part_ab"):
+            (tmp_path / "out" / v / name).write_bytes(b"x")
+    result = ab(tmp_path, DEVICE="cpu", AB_A="seed=1", AB_B="seed=2")
+    assert result.returncode == 0, result.stderr
+    files = sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*") if p.is_file())
+    assert files == [f"{v}/{name}" for v in "ab" for name in ("manifest.json", "results.tgz", "stage2.pt")]
+
+
 def test_train_takes_one_stage2_start(tmp_path):
     result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=60,
                             env={**os.environ, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
