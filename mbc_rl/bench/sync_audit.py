@@ -30,8 +30,9 @@ SHAPE_FROM_DATA = _packets("nonzero", "_unique", "_unique2", "unique_dim", "uniq
 COPIES = _packets("_to_copy", "to", "copy_", "_copy_from")
 INDEXING = _packets("index", "index_put", "index_put_", "_index_put_impl_")
 SCALAR_CONSUMERS = INDEXING | COPIES | _packets("fill_")  # ops that take a lifted 0-dim value (`x[idx] = 0`)
-_SKIP_DIRS = tuple(str(Path(m.__file__).resolve().parent) for m in (torch,))
-_OPTIM_DIR = str(Path(torch.optim.__file__).resolve().parent)
+# frames carry the path a module was imported by: both spellings, so a symlinked venv (.venv -> elsewhere) still matches
+_SKIP_DIRS = tuple({str(Path(torch.__file__).parent), str(Path(torch.__file__).resolve().parent)})
+_OPTIM_DIRS = tuple({str(Path(torch.optim.__file__).parent), str(Path(torch.optim.__file__).resolve().parent)})
 TOP_OP_SITES = 12  # rows per phase in the report's op_sites
 _THIS = str(Path(__file__).resolve().parent)  # the bench package: a frame in any of its files is the bench's own
 
@@ -90,7 +91,7 @@ def _in_optimizer() -> bool:
     waits for the device."""
     frame = sys._getframe(3)
     while frame is not None:
-        if frame.f_code.co_filename.startswith(_OPTIM_DIR):
+        if frame.f_code.co_filename.startswith(_OPTIM_DIRS):
             return True
         frame = frame.f_back
     return False
