@@ -23,15 +23,18 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
 
-# docs/RESULTS.md for the shipped controller: both paper protocols and the two drop-at-5 s plays, on the CPU (~12 min on 2 cores)
+# docs/RESULTS.md for the shipped controller: both paper protocols and the two drop-at-5 s plays, on the CPU (~15 min on 2 cores)
 POLICY ?= resources/policies/go2_mbc/stage2.pt
 RES ?= out/results
 results: $(VENV)/.installed
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --terrain stairs --num-envs 8 --duration 10s --device cpu --out $(RES)/play_stairs
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --terrain discrete --num-envs 8 --duration 10s --device cpu --out $(RES)/play_discrete
+	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --percep-off-after-drop --terrain stairs --num-envs 8 --duration 10s --device cpu --out $(RES)/play_stairs_blind
+	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --percep-off-after-drop --terrain discrete --num-envs 8 --duration 10s --device cpu --out $(RES)/play_discrete_blind
 	$(PY) -m mbc_rl.eval --protocol perception-failure --checkpoint $(POLICY) --device cpu --num-envs 32 --out $(RES)/eval
 	$(PY) -m mbc_rl.eval --protocol tough --checkpoint $(POLICY) --device cpu --trials 2 --envs-per-trial 8 --out $(RES)/eval
 	$(PY) scripts/write_results.py --eval $(RES)/eval --play $(RES)/play_stairs $(RES)/play_discrete \
+		$(RES)/play_stairs_blind $(RES)/play_discrete_blind \
 		--curves docs/figures/stage1_training.png docs/figures/stage2_training.png --out docs/RESULTS.md
 
 .PHONY: install demo test bench results

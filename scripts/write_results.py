@@ -55,18 +55,24 @@ def eval_section(title: str, result: dict, table: str) -> list[str]:
             ""]
 
 
+def acting_after_drop(play: dict) -> str:
+    """Both agents (MBC), or the blind agent alone (play.py --percep-off-after-drop, the ablation)."""
+    return "blind agent alone" if play.get("percep_after_drop") == "off" else "both agents"
+
+
 def play_section(plays: list[tuple[dict, str]]) -> list[str]:
     lines = ["## Height map dropped mid-run (play.py)", "",
-             "| terrain | robots | drop at | falls before / after the drop | walking forward after the drop | "
-             "x after the drop (m) | MXD (m) |", "|---" * 7 + "|"]
+             "| terrain | robots | drop at | acting after the drop | falls before / after the drop | "
+             "walking forward after the drop | x after the drop (m) | MXD (m) |", "|---" * 8 + "|"]
     for p, _ in plays:
-        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {p['falls_before_drop']} / "
+        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {acting_after_drop(p)} | "
+                     f"{p['falls_before_drop']} / "
                      f"{p['falls_after_drop']} | {100 * p['walking_forward_after_drop']:.0f} % of "
                      f"{p['alive_at_drop']} | {p['x_displacement_after_drop_m']:.2f} | "
                      f"{p['mean_x_displacement_m']:.2f} |")
     lines.append("")
     for p, figure in plays:
-        lines += [f"![{p['terrain']}]({figure})", "", f"    {p.get('command', '(no command)')}", ""]
+        lines += [f"![{Path(figure).stem}]({figure})", "", f"    {p.get('command', '(no command)')}", ""]
     return lines
 
 
@@ -80,7 +86,8 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
     plays = []
     for play_dir in play_dirs:
         play = read_json(play_dir / "play.json", "play summary")
-        figure = Path("figures") / f"results_drop_{play['terrain']}.png"
+        ablation = "_blind_alone" if play.get("percep_after_drop") == "off" else ""
+        figure = Path("figures") / f"results_drop_{play['terrain']}{ablation}.png"
         shutil.copyfile(play_dir / "play.png", out.parent / figure)
         plays.append((play, figure.as_posix()))
     lines = ["# Results: our reproduction of the MBC paper's simulation tables", "",

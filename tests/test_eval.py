@@ -196,13 +196,21 @@ def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_ev
     curve = tmp_path / "docs" / "figures" / "stage1_training.png"
     curve.parent.mkdir(parents=True)
     curve.write_bytes(b"png")
-    text = write_results(eval_dir, [play_dir], [curve], out)
+    blind_dir = tmp_path / "play_stairs_blind"  # the ablation: the blind agent alone after the drop
+    with contextlib.redirect_stdout(io.StringIO()):
+        blind = import_play().main(["--random-init", "--num-envs", "2", "--duration", "1s", "--drop-heightmap-at",
+                                    "0.5s", "--percep-off-after-drop", "--terrain", "stairs", "--no-video", "--out",
+                                    str(blind_dir), *TINY_ARGS])
+    text = write_results(eval_dir, [play_dir, blind_dir], [curve], out)
     assert "| 2 (`stage2.pt`) |" in text and "![stage1_training](figures/stage1_training.png)" in text
     assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in text  # the comparison table, ours on top
     assert f"| **ours** | {pf['ours']['Up Stair Success']:.0f} % |" in text
     assert "| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |" in text
     assert "    python -m mbc_rl.eval --protocol perception-failure --random-init" in text  # each table's command
-    assert f"| stairs | 2 | 0.5 s | {play['falls_before_drop']} / {play['falls_after_drop']} |" in text
+    assert f"| stairs | 2 | 0.5 s | both agents | {play['falls_before_drop']} / {play['falls_after_drop']} |" in text
+    assert (f"| stairs | 2 | 0.5 s | blind agent alone | {blind['falls_before_drop']} / {blind['falls_after_drop']} |"
+            in text)
     assert "    python play.py --random-init" in text and (out.parent / "figures/results_drop_stairs.png").is_file()
+    assert "--percep-off-after-drop" in text and (out.parent / "figures/results_drop_stairs_blind_alone.png").is_file()
     with pytest.raises(SystemExit, match="python -m mbc_rl.eval --protocol tough"):
         write_results(tmp_path, [], [], tmp_path / "RESULTS.md")  # no evaluations there: the command that makes them
