@@ -23,7 +23,7 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
 
-# docs/RESULTS.md for the shipped controller: both paper protocols and the two drop-at-5 s plays, on the CPU (~19 min on 2 cores)
+# docs/RESULTS.md for the shipped controller: both paper protocols and the drop-at-5 s plays (both agents, blind agent alone), on the CPU (~19 min on 2 cores)
 POLICY ?= resources/policies/go2_mbc/stage2.pt
 RES ?= out/results
 results: $(VENV)/.installed
