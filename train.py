@@ -114,18 +114,26 @@ def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=2, default=str))
 
 
+def load_init_weights(path: str, expected_format: str, stage: int, fix: str) -> dict:
+    """The --init-weights file, or a clear error (with the fix) when it is another stage's."""
+    from mbc_rl.checkpoint import load_checkpoint
+
+    init = load_checkpoint(path, map_location="cpu")
+    if init.get("format") != expected_format:
+        raise SystemExit(f"[train] {path} is not a stage-{stage} file (format {init.get('format')!r}): {fix}")
+    return init
+
+
 def run_stage1(args: argparse.Namespace, cfg) -> Path:
     """Stage 1: the ROA blind agent and the height-map VAE on the stage-1 terrains (RoaRunner)."""
     import envs
-    from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint, new_run_dir, resolve_checkpoint
+    from mbc_rl.checkpoint import CHECKPOINT_FORMAT, new_run_dir, resolve_checkpoint
     from mbc_rl.distributed import from_rank0, global_rank
     from mbc_rl.runners.roa_runner import RoaRunner
 
     if args.init_weights:  # the wrong stage's file fails before the env is built
-        fmt = load_checkpoint(args.init_weights, map_location="cpu").get("format")
-        if fmt != CHECKPOINT_FORMAT:
-            raise SystemExit(f"[train] {args.init_weights} is not a stage-1 file (format {fmt!r}): a stage-2 file "
-                             "goes on with --stage 2 --init-weights PATH")
+        load_init_weights(args.init_weights, CHECKPOINT_FORMAT, 1,
+                          "a stage-2 file goes on with --stage 2 --init-weights PATH")
 
     cfg.seed = cfg.seed if args.seed is None else args.seed
     rank = global_rank()
@@ -189,10 +197,8 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
         adopt_architecture(train_dict, load_checkpoint(checkpoint, map_location="cpu"))
         log_dir = checkpoint.parent
     elif args.init_weights:  # both agents, their critics, the VAE and tau from a stage-2 file (e.g. the shipped one)
-        init = load_checkpoint(args.init_weights, map_location="cpu")
-        if init.get("format") != MULTI_AGENT_FORMAT:
-            raise SystemExit(f"[train] {args.init_weights} is not a stage-2 file (format {init.get('format')!r}): "
-                             "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead")
+        init = load_init_weights(args.init_weights, MULTI_AGENT_FORMAT, 2,
+                                 "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead")
         adopt_architecture(train_dict, init)
         log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
     else:

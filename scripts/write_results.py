@@ -55,9 +55,9 @@ def eval_section(title: str, result: dict, table: str) -> list[str]:
             ""]
 
 
-def acting_after_drop(play: dict) -> str:
-    """Both agents (MBC), or the blind agent alone (play.py --percep-off-after-drop, the ablation)."""
-    return "blind agent alone" if play.get("percep_after_drop") == "off" else "both agents"
+def blind_alone(play: dict) -> bool:
+    """True for play.py --percep-off-after-drop (the ablation: the blind agent alone after the drop)."""
+    return play.get("percep_after_drop") == "off"
 
 
 def play_section(plays: list[tuple[dict, str]]) -> list[str]:
@@ -65,7 +65,7 @@ def play_section(plays: list[tuple[dict, str]]) -> list[str]:
              "| terrain | robots | drop at | acting after the drop | falls before / after the drop | "
              "walking forward after the drop | x after the drop (m) | MXD (m) |", "|---" * 8 + "|"]
     for p, _ in plays:
-        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {acting_after_drop(p)} | "
+        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {'blind agent alone' if blind_alone(p) else 'both agents'} | "
                      f"{p['falls_before_drop']} / "
                      f"{p['falls_after_drop']} | {100 * p['walking_forward_after_drop']:.0f} % of "
                      f"{p['alive_at_drop']} | {p['x_displacement_after_drop_m']:.2f} | "
@@ -86,8 +86,7 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
     plays = []
     for play_dir in play_dirs:
         play = read_json(play_dir / "play.json", "play summary")
-        ablation = "_blind_alone" if play.get("percep_after_drop") == "off" else ""
-        figure = Path("figures") / f"results_drop_{play['terrain']}{ablation}.png"
+        figure = Path("figures") / f"results_drop_{play['terrain']}{'_blind_alone' if blind_alone(play) else ''}.png"
         shutil.copyfile(play_dir / "play.png", out.parent / figure)
         plays.append((play, figure.as_posix()))
     lines = ["# Results: our reproduction of the MBC paper's simulation tables", "",
