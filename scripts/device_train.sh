@@ -2,8 +2,9 @@
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
 # protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
-# PLAY=1: play.py on flat ground and the protocol's 0.13 m stairs with the newest checkpoint of each stage trained
-# (results/play_stage<k>_<terrain>.json: falls, displacement, foot lift, four feet down; PLAY_ARGS: play's own).
+# PLAY=1: play.py on PLAY_TERRAINS (default flat ground and the protocol's 0.13 m stairs) with the newest checkpoint of
+# each stage trained (results/play_stage<k>_<terrain>.json: falls, displacement, foot lift, four feet down; PLAY_ARGS:
+# play's own, e.g. PLAY_TERRAINS="stairs discrete" PLAY_ARGS="--drop-heightmap-at 5s" for the drop's walking share).
 # Every stage trained prints its per-type curriculum levels at the end (results/summary_stage<k>.json:
 # scripts/plot_runs.py --summary).
 # CHECK=1 runs the CUDA-graph tests first (graphed updates are the default on CUDA; if the tests fail on this card,
@@ -118,11 +119,13 @@ if [ "${EVAL:-0}" = 1 ]; then
 fi
 if [ "${PLAY:-0}" = 1 ]; then  # how the new weights walk, and how high they lift their feet (DESIGN.md, "Foot lift")
   trained | while read -r stage ckpt; do
-    for terrain in flat stairs; do
+    for terrain in ${PLAY_TERRAINS:-flat stairs}; do
       python play.py --checkpoint "$ckpt" --terrain "$terrain" --device "$DEV" --num-envs 64 --duration 10s --no-video \
         --out "$RES/play" ${PLAY_ARGS:-} </dev/null > "$RES/play_stage${stage}_$terrain.log" 2>&1 \
         && mv "$RES/play/play.json" "$RES/play_stage${stage}_$terrain.json"
-      grep -E '"(falls_total|mean_x_displacement_m|foot_lift_m|four_feet_down_share|torque_saturated_share)"' "$RES/play_stage${stage}_$terrain.json" 2>/dev/null
+      echo "play stage $stage $terrain:"  # the tail says which play each line is from
+      grep -E '"(falls_total|falls_after_drop|walking_forward_after_drop|x_displacement_after_drop_m|mean_x_displacement_m|foot_lift_m|four_feet_down_share|torque_saturated_share)"' \
+        "$RES/play_stage${stage}_$terrain.json" 2>/dev/null
     done
     rm -rf "$RES/play"
   done
