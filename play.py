@@ -83,7 +83,8 @@ def nanmean(values: torch.Tensor) -> float | None:
 def summary(traj, drop: int | None) -> dict:
     """Falls (first roll/pitch > 1.3 per robot) before / after the drop, mean x displacement up to each robot's
     first fall, and the share of robots alive at the drop that kept walking: no fall, no stuck window (< 0.1 m in
-    2 s, metrics.py) and forward progress, all counted from the drop on."""
+    2 s, metrics.py) and forward progress, all counted from the drop on (and the share of all robots that walked
+    so up to the drop)."""
     fall = metrics.first_true(metrics.tilted(traj.roll, traj.pitch))
     end = torch.minimum(fall, metrics.first_true(traj.reset))
     settled = min(metrics.window_steps(traj.dt, 1.0), traj.steps)  # gait numbers from 1 s on, past the settling
@@ -105,11 +106,16 @@ def summary(traj, drop: int | None) -> dict:
     after = metrics.perception_failure_metrics(traj.x[drop:], traj.roll[drop:], traj.pitch[drop:],
                                                traj.reset[drop:], traj.dt)
     walking = alive & after["success"] & (traj.x[-1] > traj.x[drop])
+    # the same test on the seconds before the drop, map on: what the drop takes away, not what the terrain does
+    before = metrics.perception_failure_metrics(traj.x[:drop + 1], traj.roll[:drop + 1], traj.pitch[:drop + 1],
+                                                traj.reset[:drop + 1], traj.dt)
+    walking_before = before["success"] & (traj.x[drop] > traj.x[0])
     before_map, after_map = traj.heightmap_absmax[:drop], traj.heightmap_absmax[drop:]
     fell_after = (fall >= drop) & (fall <= traj.steps)
     out.update({
         "falls_before_drop": int((fall < drop).sum()), "falls_after_drop": int(fell_after.sum()),
         "alive_at_drop": int(alive.sum()),
+        "walking_forward_before_drop": walking_before.float().mean().item(),
         "walking_forward_after_drop": walking.sum().item() / max(int(alive.sum()), 1),
         "x_displacement_after_drop_m": (metrics.x_displacement(traj.x[drop:], after["fail_step"])[alive].mean().item()
                                         if alive.any() else 0.0),

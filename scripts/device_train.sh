@@ -124,7 +124,7 @@ if [ "${PLAY:-0}" = 1 ]; then  # how the new weights walk, and how high they lif
         --out "$RES/play" ${PLAY_ARGS:-} </dev/null > "$RES/play_stage${stage}_$terrain.log" 2>&1 \
         && mv "$RES/play/play.json" "$RES/play_stage${stage}_$terrain.json"
       echo "play stage $stage $terrain:"  # the tail says which play each line is from
-      grep -E '"(falls_total|falls_after_drop|walking_forward_after_drop|x_displacement_after_drop_m|mean_x_displacement_m|foot_lift_m|four_feet_down_share|torque_saturated_share)"' \
+      grep -E '"(falls_total|falls_after_drop|walking_forward_before_drop|walking_forward_after_drop|x_displacement_after_drop_m|mean_x_displacement_m|foot_lift_m|four_feet_down_share|torque_saturated_share)"' \
         "$RES/play_stage${stage}_$terrain.json" 2>/dev/null
     done
     rm -rf "$RES/play"

@@ -63,13 +63,15 @@ def blind_alone(play: dict) -> bool:
 def play_section(plays: list[tuple[dict, str]]) -> list[str]:
     lines = ["## Height map dropped mid-run (play.py)", "",
              "| terrain | robots | drop at | acting after the drop | falls before / after the drop | "
-             "walking forward after the drop | x after the drop (m) | MXD (m) |", "|---" * 8 + "|"]
+             "walking forward before the drop (map on) | walking forward after the drop | x after the drop (m) | "
+             "MXD (m) |", "|---" * 9 + "|"]
     for p, _ in plays:
-        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {'blind agent alone' if blind_alone(p) else 'both agents'} | "
-                     f"{p['falls_before_drop']} / "
-                     f"{p['falls_after_drop']} | {100 * p['walking_forward_after_drop']:.0f} % of "
-                     f"{p['alive_at_drop']} | {p['x_displacement_after_drop_m']:.2f} | "
-                     f"{p['mean_x_displacement_m']:.2f} |")
+        acting = "blind agent alone" if blind_alone(p) else "both agents"
+        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {acting} | "
+                     f"{p['falls_before_drop']} / {p['falls_after_drop']} | "
+                     f"{100 * p['walking_forward_before_drop']:.0f} % of {p['robots']} | "
+                     f"{100 * p['walking_forward_after_drop']:.0f} % of {p['alive_at_drop']} | "
+                     f"{p['x_displacement_after_drop_m']:.2f} | {p['mean_x_displacement_m']:.2f} |")
     lines.append("")
     for p, figure in plays:
         lines += [f"![{Path(figure).stem}]({figure})", "", f"    {p.get('command', '(no command)')}", ""]

@@ -207,7 +207,8 @@ def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_ev
     assert f"| **ours** | {pf['ours']['Up Stair Success']:.0f} % |" in text
     assert "| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |" in text
     assert "    python -m mbc_rl.eval --protocol perception-failure --random-init" in text  # each table's command
-    assert f"| stairs | 2 | 0.5 s | both agents | {play['falls_before_drop']} / {play['falls_after_drop']} |" in text
+    assert (f"| stairs | 2 | 0.5 s | both agents | {play['falls_before_drop']} / {play['falls_after_drop']} | "
+            f"{100 * play['walking_forward_before_drop']:.0f} % of 2 |") in text
     assert (f"| stairs | 2 | 0.5 s | blind agent alone | {blind['falls_before_drop']} / {blind['falls_after_drop']} |"
             in text)
     assert "    python play.py --random-init" in text and (out.parent / "figures/results_drop_stairs.png").is_file()

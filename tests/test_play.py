@@ -113,6 +113,7 @@ def test_the_summary_counts_falls_around_the_drop_and_who_kept_walking():
     out = play.summary(traj, drop)
     assert (out["falls_before_drop"], out["falls_after_drop"], out["falls_total"]) == (1, 1, 2)
     assert out["alive_at_drop"] == 3 and out["walking_forward_after_drop"] == pytest.approx(1 / 3)
+    assert out["walking_forward_before_drop"] == pytest.approx(3 / 4)  # robots 2 and 3 walked until the drop
     # up to the first fall (x of the sample before it); a stuck robot keeps the x where it stopped
     assert out["mean_x_displacement_m"] == pytest.approx((10.0 + 1.98 + 6.005 + 8.98) / 4, abs=1e-4)
     assert out["heightmap_max_abs_before_drop"] == 0.5 and out["heightmap_max_abs_after_drop"] == 0.0
