@@ -80,6 +80,14 @@ def nanmean(values: torch.Tensor) -> float | None:
     return None if values.isnan().all() else values.nanmean().item()
 
 
+def kept_walking(traj, window: slice) -> tuple[dict, torch.Tensor]:
+    """The protocol's metrics on the states in `window`, and per robot whether it kept walking there: no fall, no
+    stuck window, no fault (`success`) and ahead at the window's end of where it began."""
+    x = traj.x[window]
+    m = metrics.perception_failure_metrics(x, traj.roll[window], traj.pitch[window], traj.reset[window], traj.dt)
+    return m, m["success"] & (x[-1] > x[0])
+
+
 def summary(traj, drop: int | None) -> dict:
     """Falls (first roll/pitch > 1.3 per robot) before / after the drop, mean x displacement up to each robot's
     first fall, and the share of robots alive at the drop that kept walking: no fall, no stuck window (< 0.1 m in
@@ -103,13 +111,10 @@ def summary(traj, drop: int | None) -> dict:
     if drop is None:
         return out
     alive = end > drop  # no fall or fault up to and including the drop step
-    after = metrics.perception_failure_metrics(traj.x[drop:], traj.roll[drop:], traj.pitch[drop:],
-                                               traj.reset[drop:], traj.dt)
-    walking = alive & after["success"] & (traj.x[-1] > traj.x[drop])
+    after, walked_after = kept_walking(traj, slice(drop, None))
+    walking = alive & walked_after
     # the same test on the seconds before the drop, map on: what the drop takes away, not what the terrain does
-    before = metrics.perception_failure_metrics(traj.x[:drop + 1], traj.roll[:drop + 1], traj.pitch[:drop + 1],
-                                                traj.reset[:drop + 1], traj.dt)
-    walking_before = before["success"] & (traj.x[drop] > traj.x[0])
+    _, walking_before = kept_walking(traj, slice(0, drop + 1))
     before_map, after_map = traj.heightmap_absmax[:drop], traj.heightmap_absmax[drop:]
     fell_after = (fall >= drop) & (fall <= traj.steps)
     out.update({
