@@ -23,18 +23,21 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
 
-# docs/RESULTS.md for the shipped controller: both paper protocols and the drop-at-5 s plays (both agents, blind agent alone), on the CPU (~19 min on 2 cores)
+# docs/RESULTS.md for the shipped controller: both paper protocols and the drop-at-5 s plays (both agents, blind agent alone; lower stair risers), on the CPU (~20 min on 2 cores)
 POLICY ?= resources/policies/go2_mbc/stage2.pt
 RES ?= out/results
+# stair risers (m) below the protocol's 0.13 m: where the climb, not the drop, sets the walking share
+RISES ?= 0.05 0.08 0.10
 results: $(VENV)/.installed
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --terrain stairs --num-envs 8 --duration 10s --device cpu --out $(RES)/play_stairs
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --terrain discrete --num-envs 8 --duration 10s --device cpu --out $(RES)/play_discrete
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --percep-off-after-drop --terrain stairs --num-envs 8 --duration 10s --device cpu --out $(RES)/play_stairs_blind
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --percep-off-after-drop --terrain discrete --num-envs 8 --duration 10s --device cpu --out $(RES)/play_discrete_blind
+	for rise in $(RISES); do $(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --terrain stairs --stair-rise $$rise --num-envs 8 --duration 10s --device cpu --no-video --out $(RES)/rise_$$rise || exit 1; done
 	$(PY) -m mbc_rl.eval --protocol perception-failure --checkpoint $(POLICY) --device cpu --num-envs 32 --out $(RES)/eval
 	$(PY) -m mbc_rl.eval --protocol tough --checkpoint $(POLICY) --device cpu --trials 2 --envs-per-trial 8 --out $(RES)/eval
 	$(PY) scripts/write_results.py --eval $(RES)/eval --play $(RES)/play_stairs $(RES)/play_discrete \
-		$(RES)/play_stairs_blind $(RES)/play_discrete_blind \
+		$(RES)/play_stairs_blind $(RES)/play_discrete_blind --rises $(foreach rise,$(RISES),$(RES)/rise_$(rise)) $(RES)/play_stairs \
 		--curves docs/figures/stage1_training.png docs/figures/stage2_training.png --out docs/RESULTS.md
 
 .PHONY: install demo test bench results

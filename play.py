@@ -10,6 +10,7 @@ command, roll / pitch, |a_blind| and |a_percep|, the VAE gate E <= tau, drop mar
 after the drop, mean x displacement, fraction still walking forward after the drop). Without --checkpoint / --run
 it uses the shipped policy (resources/policies/go2_mbc/, manifest: stage 2, else stage 1) or says how to train one.
 --percep-off-after-drop (an ablation) also zeroes the perceptive agent's action from the drop on: the blind agent alone.
+--stair-rise M replaces the stairs' 0.13 m riser (play.json: stair_rise_m), to find how high a riser it climbs.
 """
 
 from __future__ import annotations
@@ -53,6 +54,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--percep-off-after-drop", action="store_true",
                    help="ablation: from the drop on the perceptive agent's action is zero too (the blind agent alone)")
     p.add_argument("--terrain", default="stairs", choices=TERRAINS)
+    p.add_argument("--stair-rise", type=float, default=None, metavar="M",
+                   help="riser height (m) of the stairs terrains; default the protocol's 0.13")
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--duration", type=parse_time, default=parse_time("20s"), metavar="TIME", help="'20s' or steps")
     p.add_argument("--device", default="cpu")
@@ -73,6 +76,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--percep-off-after-drop needs --drop-heightmap-at TIME (when to switch the perceptive agent off)")
     if not 0 <= args.video_env < args.num_envs:
         p.error(f"--video-env must be in [0, {args.num_envs})")
+    try:
+        args.field = play_terrain(args.terrain, args.stair_rise)
+    except ValueError as error:
+        p.error(f"--stair-rise: {error}")
     return args
 
 
@@ -197,7 +204,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.manual_seed(args.seed)
     controller = controller_from_args(args, "play")
     drop = args.drop_heightmap_at
-    env = make_protocol_env(args.task, args.num_envs, args.device, play_terrain(args.terrain), args.duration,
+    env = make_protocol_env(args.task, args.num_envs, args.device, args.field, args.duration,
                             drop_step=drop, overrides={"seed": args.seed, **parse_set_args(args.env_set)})
     if abs(env.dt - POLICY_DT) > 1e-9:
         raise SystemExit(f"[play] the env's policy step is {env.dt} s, times were parsed at {POLICY_DT} s")
@@ -223,11 +230,13 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = shlex.join(["python", "play.py", *(sys.argv[1:] if argv is None else argv)])
-    result = {"controller": controller.source, "terrain": args.terrain, "device": args.device,
+    rise = env.cfg.terrain.step_height[0] if args.terrain.startswith("stairs") else None  # after any --set
+    result = {"controller": controller.source, "terrain": args.terrain, "stair_rise_m": rise, "device": args.device,
               "percep_after_drop": None if drop is None else ("off" if args.percep_off_after_drop else "on"),
               **summary(traj, drop), "command": command}
+    field = args.terrain if rise is None else f"{args.terrain} ({rise:.2f} m rise)"
     plot(traj, drop, args.video_env, out / "play.png",
-         f"{controller.source}\n{args.terrain}, {args.num_envs} robots, x command 1 m/s")
+         f"{controller.source}\n{field}, {args.num_envs} robots, x command 1 m/s")
     result["video"] = make_video(env, traj, args, out)
     print(f"[play] {result['video']}", flush=True)
     (out / "play.json").write_text(json.dumps(result, indent=2))

@@ -24,14 +24,23 @@ COMMAND_X = 1.0  # m/s: the paper's comparison protocol ("desired x velocity was
 NEVER_TILT = 10.0  # rad: beyond any roll/pitch, so the env itself never ends an episode on a fall
 
 
-def play_terrain(name: str) -> TerrainCfg:
-    """The layouts play.py offers: the paper's evaluation terrains, a stage-2 mix and flat ground."""
+STAIR_RISE = 0.13  # m: the "Comparison" caption's stairs (tread 0.31 m)
+
+
+def play_terrain(name: str, stair_rise: float | None = None) -> TerrainCfg:
+    """The layouts play.py offers: the paper's evaluation terrains, a stage-2 mix and flat ground; `stair_rise`
+    (stairs and stairs_down only) replaces the protocol's 0.13 m riser, e.g. to find the highest one it climbs."""
+    if stair_rise is not None and name not in ("stairs", "stairs_down"):
+        raise ValueError(f"a stair rise applies to the stairs terrains, not {name!r} (fix: --terrain stairs)")
+    if stair_rise is not None and not 0.0 < stair_rise <= 0.3:
+        raise ValueError(f"stair rise {stair_rise} m is outside (0, 0.3] (the protocol's is {STAIR_RISE})")
+    rise = STAIR_RISE if stair_rise is None else stair_rise
     if name == "mixed":
         # the stage-2 mix on 3 rows (difficulty 0, 0.5, 1): walking +x from row 0 meets harder tiles
         return TerrainCfg(mix=dict(STAGE2_MIX), num_rows=3, num_cols=10)
     table = {
-        "stairs": lambda: layouts.stairs(width=0.31, height=0.13, direction="up"),
-        "stairs_down": lambda: layouts.stairs(width=0.31, height=0.13, direction="down"),
+        "stairs": lambda: layouts.stairs(width=0.31, height=rise, direction="up"),
+        "stairs_down": lambda: layouts.stairs(width=0.31, height=rise, direction="down"),
         "discrete": lambda: layouts.discrete(max_height=0.15),
         "gap": lambda: layouts.gap(0.45),
         "pit": lambda: layouts.pit(0.40),

@@ -78,8 +78,24 @@ def play_section(plays: list[tuple[dict, str]]) -> list[str]:
     return lines
 
 
+def rise_section(plays: list[dict]) -> list[str]:
+    """Drop plays on stairs of several risers: where the climb, not the drop, sets the walking share."""
+    lines = ["## Stairs: the walking share by riser height (play.py --stair-rise)", "",
+             "Both agents, as in the table above; the protocol's riser is 0.13 m.", "",
+             ("| riser (m) | robots | drop at | falls before / after the drop | walking forward before the drop (map on) | "
+              "walking forward after the drop | x after the drop (m) |"), "|---" * 7 + "|"]
+    plays = sorted(plays, key=lambda p: p["stair_rise_m"])
+    for p in plays:
+        lines.append(f"| {p['stair_rise_m']:.2f} | {p['robots']} | {p['drop_time_s']:.1f} s | "
+                     f"{p['falls_before_drop']} / {p['falls_after_drop']} | "
+                     f"{100 * p['walking_forward_before_drop']:.0f} % of {p['robots']} | "
+                     f"{100 * p['walking_forward_after_drop']:.0f} % of {p['alive_at_drop']} | "
+                     f"{p['x_displacement_after_drop_m']:.2f} |")
+    return lines + [""] + [f"    {p.get('command', '(no command)')}" for p in plays] + [""]
+
+
 def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out: Path,
-                  manifest_path: Path = MANIFEST) -> str:
+                  manifest_path: Path = MANIFEST, rise_dirs: list[Path] = ()) -> str:
     manifest = read_json(manifest_path, "manifest")
     tough = read_json(eval_dir / "eval_tough.json", "tough evaluation")
     failure = read_json(eval_dir / "eval_perception_failure.json", "perception-failure evaluation")
@@ -102,6 +118,13 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                           perception_failure_markdown(failure))
     if plays:
         lines += play_section(plays)
+    rises = [read_json(d / "play.json", "play summary") for d in rise_dirs]
+    for d, p in zip(rise_dirs, rises):
+        if p.get("stair_rise_m") is None or p.get("drop_time_s") is None or blind_alone(p):
+            raise SystemExit(f"[results] {d}/play.json is not a both-agents stairs play with a drop (fix: python play.py "
+                             "--terrain stairs --stair-rise M --drop-heightmap-at 5s --out DIR)")
+    if rises:
+        lines += rise_section(rises)
     text = "\n".join(lines)
     out.write_text(text)
     return text
@@ -111,11 +134,13 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--eval", required=True, type=Path, help="the --out dir of both mbc_rl.eval protocols")
     p.add_argument("--play", nargs="*", type=Path, default=[], help="play.py --out dirs (play.json, play.png)")
+    p.add_argument("--rises", nargs="*", type=Path, default=[],
+                   help="play.py --out dirs of drop plays on stairs of several risers (--stair-rise)")
     p.add_argument("--curves", nargs="*", type=Path, default=[], help="training-curve PNGs (scripts/plot_runs.py)")
     p.add_argument("--manifest", type=Path, default=MANIFEST)
     p.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     args = p.parse_args(argv)
-    write_results(args.eval, args.play, args.curves, args.out, args.manifest)
+    write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises)
     print(f"[results] wrote {args.out}")
 
 

@@ -201,7 +201,21 @@ def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_ev
         blind = import_play().main(["--random-init", "--num-envs", "2", "--duration", "1s", "--drop-heightmap-at",
                                     "0.5s", "--percep-off-after-drop", "--terrain", "stairs", "--no-video", "--out",
                                     str(blind_dir), *TINY_ARGS])
-    text = write_results(eval_dir, [play_dir, blind_dir], [curve], out)
+    low_dir = tmp_path / "play_stairs_low"  # the riser sweep: a lower riser sorts above the protocol's 0.13 m
+    with contextlib.redirect_stdout(io.StringIO()):
+        low = import_play().main(["--random-init", "--num-envs", "2", "--duration", "1s", "--drop-heightmap-at",
+                                  "0.5s", "--terrain", "stairs", "--stair-rise", "0.05", "--no-video", "--out",
+                                  str(low_dir), *TINY_ARGS])
+    assert low["stair_rise_m"] == pytest.approx(0.05) and play["stair_rise_m"] == pytest.approx(0.13)
+    with pytest.raises(SystemExit, match="not a both-agents stairs play with a drop"):
+        write_results(eval_dir, [], [], out, rise_dirs=[blind_dir])
+    text = write_results(eval_dir, [play_dir, blind_dir], [curve], out, rise_dirs=[play_dir, low_dir])
+    sweep = text.split("## Stairs: the walking share by riser height")[1]
+    rows = [line for line in sweep.splitlines() if line.startswith("| 0.")]
+    assert [r.split(" | ")[0] for r in rows] == ["| 0.05", "| 0.13"], rows
+    assert rows[0].startswith(f"| 0.05 | 2 | 0.5 s | {low['falls_before_drop']} / {low['falls_after_drop']} | ")
+    assert "    python play.py --random-init --num-envs 2 --duration 1s --drop-heightmap-at 0.5s --terrain stairs " \
+           "--stair-rise 0.05" in text
     assert "| 2 (`stage2.pt`) |" in text and "![stage1_training](figures/stage1_training.png)" in text
     assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in text  # the comparison table, ours on top
     assert f"| **ours** | {pf['ours']['Up Stair Success']:.0f} % |" in text

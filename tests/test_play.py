@@ -73,6 +73,17 @@ def test_the_ablation_needs_a_drop_time():
         play.parse_args(["--percep-off-after-drop"])
 
 
+def test_the_stair_rise_sets_the_riser_of_the_stairs_only(capsys):
+    play = import_play()
+    assert play.parse_args([]).field.step_height == (0.13, 0.13)  # the protocol's stairs
+    assert play.parse_args(["--stair-rise", "0.08", "--terrain", "stairs_down"]).field.step_height == (0.08, 0.08)
+    for bad, why in ((["--terrain", "flat", "--stair-rise", "0.1"], "--terrain stairs"),
+                     (["--stair-rise", "0.5"], "outside")):
+        with pytest.raises(SystemExit):
+            play.parse_args(bad)
+        assert why in capsys.readouterr().err
+
+
 def test_the_map_stays_on_without_a_drop(one_thread):
     env = make_protocol_env("go2_mbc", 2, "cpu", play_terrain("stairs"), 6, overrides=TINY)
     traj = rollout(env, random_controller(), 6)
