@@ -60,6 +60,14 @@ def blind_alone(play: dict) -> bool:
     return play.get("percep_after_drop") == "off"
 
 
+def drop_cells(p: dict) -> str:
+    """A drop play's falls before / after, walking shares before / after and x after the drop, as table cells."""
+    return (f"{p['falls_before_drop']} / {p['falls_after_drop']} | "
+            f"{100 * p['walking_forward_before_drop']:.0f} % of {p['robots']} | "
+            f"{100 * p['walking_forward_after_drop']:.0f} % of {p['alive_at_drop']} | "
+            f"{p['x_displacement_after_drop_m']:.2f}")
+
+
 def play_section(plays: list[tuple[dict, str]]) -> list[str]:
     lines = ["## Height map dropped mid-run (play.py)", "",
              "| terrain | robots | drop at | acting after the drop | falls before / after the drop | "
@@ -67,11 +75,8 @@ def play_section(plays: list[tuple[dict, str]]) -> list[str]:
              "MXD (m) |", "|---" * 9 + "|"]
     for p, _ in plays:
         acting = "blind agent alone" if blind_alone(p) else "both agents"
-        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {acting} | "
-                     f"{p['falls_before_drop']} / {p['falls_after_drop']} | "
-                     f"{100 * p['walking_forward_before_drop']:.0f} % of {p['robots']} | "
-                     f"{100 * p['walking_forward_after_drop']:.0f} % of {p['alive_at_drop']} | "
-                     f"{p['x_displacement_after_drop_m']:.2f} | {p['mean_x_displacement_m']:.2f} |")
+        lines.append(f"| {p['terrain']} | {p['robots']} | {p['drop_time_s']:.1f} s | {acting} | {drop_cells(p)} | "
+                     f"{p['mean_x_displacement_m']:.2f} |")
     lines.append("")
     for p, figure in plays:
         lines += [f"![{Path(figure).stem}]({figure})", "", f"    {p.get('command', '(no command)')}", ""]
@@ -86,11 +91,7 @@ def rise_section(plays: list[dict]) -> list[str]:
               "walking forward after the drop | x after the drop (m) |"), "|---" * 7 + "|"]
     plays = sorted(plays, key=lambda p: p["stair_rise_m"])
     for p in plays:
-        lines.append(f"| {p['stair_rise_m']:.2f} | {p['robots']} | {p['drop_time_s']:.1f} s | "
-                     f"{p['falls_before_drop']} / {p['falls_after_drop']} | "
-                     f"{100 * p['walking_forward_before_drop']:.0f} % of {p['robots']} | "
-                     f"{100 * p['walking_forward_after_drop']:.0f} % of {p['alive_at_drop']} | "
-                     f"{p['x_displacement_after_drop_m']:.2f} |")
+        lines.append(f"| {p['stair_rise_m']:.2f} | {p['robots']} | {p['drop_time_s']:.1f} s | {drop_cells(p)} |")
     return lines + [""] + [f"    {p.get('command', '(no command)')}" for p in plays] + [""]
 
 
