@@ -30,7 +30,7 @@ import torch  # noqa: E402
 from configs.overrides import parse_set_args  # noqa: E402
 from mbc_rl import metrics  # noqa: E402
 from mbc_rl.controller import add_controller_args, controller_from_args  # noqa: E402
-from mbc_rl.rollout import make_protocol_env, play_terrain, rollout  # noqa: E402
+from mbc_rl.rollout import STAIRS, make_protocol_env, play_terrain, rollout  # noqa: E402
 
 TERRAINS = ("stairs", "stairs_down", "discrete", "gap", "pit", "pillars", "mixed", "flat")
 POLICY_DT = 0.02  # s per policy step (env: sim.dt 0.005 x decimation 4); checked against the env below
@@ -230,7 +230,7 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     command = shlex.join(["python", "play.py", *(sys.argv[1:] if argv is None else argv)])
-    rise = env.cfg.terrain.step_height[0] if args.terrain.startswith("stairs") else None  # after any --set
+    rise = env.cfg.terrain.step_height[0] if args.terrain in STAIRS else None  # after any --set
     result = {"controller": controller.source, "terrain": args.terrain, "stair_rise_m": rise, "device": args.device,
               "percep_after_drop": None if drop is None else ("off" if args.percep_off_after_drop else "on"),
               **summary(traj, drop), "command": command}

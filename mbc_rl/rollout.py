@@ -25,15 +25,17 @@ NEVER_TILT = 10.0  # rad: beyond any roll/pitch, so the env itself never ends an
 
 
 STAIR_RISE = 0.13  # m: the "Comparison" caption's stairs (tread 0.31 m)
+STAIRS = ("stairs", "stairs_down")  # the play layouts a stair rise applies to
+MAX_STAIR_RISE = 0.3  # m: a sanity bound, twice the training range's highest riser (0.15 m)
 
 
 def play_terrain(name: str, stair_rise: float | None = None) -> TerrainCfg:
     """The layouts play.py offers: the paper's evaluation terrains, a stage-2 mix and flat ground; `stair_rise`
     (stairs and stairs_down only) replaces the protocol's 0.13 m riser, e.g. to find the highest one it climbs."""
-    if stair_rise is not None and name not in ("stairs", "stairs_down"):
+    if stair_rise is not None and name not in STAIRS:
         raise ValueError(f"a stair rise applies to the stairs terrains, not {name!r} (fix: --terrain stairs)")
-    if stair_rise is not None and not 0.0 < stair_rise <= 0.3:
-        raise ValueError(f"stair rise {stair_rise} m is outside (0, 0.3] (the protocol's is {STAIR_RISE})")
+    if stair_rise is not None and not 0.0 < stair_rise <= MAX_STAIR_RISE:
+        raise ValueError(f"stair rise {stair_rise} m is outside (0, {MAX_STAIR_RISE}] (the protocol's is {STAIR_RISE})")
     rise = STAIR_RISE if stair_rise is None else stair_rise
     if name == "mixed":
         # the stage-2 mix on 3 rows (difficulty 0, 0.5, 1): walking +x from row 0 meets harder tiles
