@@ -114,11 +114,11 @@ def write_json(path: Path, obj) -> None:
     path.write_text(json.dumps(obj, indent=2, default=str))
 
 
-def load_init_weights(path: str, expected_format: str, stage: int, fix: str) -> dict:
-    """The --init-weights file, or a clear error (with the fix) when it is another stage's."""
+def load_init_weights(path: str, expected_format: str, stage: int, fix: str, device: str) -> dict:
+    """The --init-weights file (read once, onto the runner's device), or a clear error when it is another stage's."""
     from mbc_rl.checkpoint import load_checkpoint
 
-    init = load_checkpoint(path, map_location="cpu")
+    init = load_checkpoint(path, map_location=device)
     if init.get("format") != expected_format:
         raise SystemExit(f"[train] {path} is not a stage-{stage} file (format {init.get('format')!r}): {fix}")
     return init
@@ -131,9 +131,10 @@ def run_stage1(args: argparse.Namespace, cfg) -> Path:
     from mbc_rl.distributed import from_rank0, global_rank
     from mbc_rl.runners.roa_runner import RoaRunner
 
+    init = None
     if args.init_weights:  # the wrong stage's file fails before the env is built
-        load_init_weights(args.init_weights, CHECKPOINT_FORMAT, 1,
-                          "a stage-2 file goes on with --stage 2 --init-weights PATH")
+        init = load_init_weights(args.init_weights, CHECKPOINT_FORMAT, 1,
+                                 "a stage-2 file goes on with --stage 2 --init-weights PATH", args.device)
 
     cfg.seed = cfg.seed if args.seed is None else args.seed
     rank = global_rank()
@@ -155,11 +156,11 @@ def run_stage1(args: argparse.Namespace, cfg) -> Path:
     if checkpoint is not None:
         runner.load(str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
-    elif args.init_weights:
+    elif init is not None:
         # weights (e.g. the shipped fp16 file) without optimizer states; the iteration count, and with it the ROA
         # ramp and the history-encoder cadence, carries on from the file's
         weights = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
-        runner.load(args.init_weights, load_cfg=weights)
+        runner.load_state(init, args.init_weights, load_cfg=weights)
         say(f"[train] networks from {args.init_weights} (iteration {runner.current_learning_iteration}), fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
@@ -190,16 +191,17 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     seed_everything(cfg.seed + rank)  # each rank its own envs and samples; the networks come from rank 0
     num_envs = args.num_envs or cfg.runner.num_envs
     train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
-    checkpoint = stage1 = None
+    checkpoint = stage1 = loaded = None
     if args.resume:
         checkpoint = resolve_checkpoint(args.log_dir, cfg.runner.experiment_name, args.checkpoint,
                                         run_name=args.run_name or None)
-        adopt_architecture(train_dict, load_checkpoint(checkpoint, map_location="cpu"))
+        loaded = load_checkpoint(checkpoint, map_location=args.device)  # read once: its architecture, then its state
+        adopt_architecture(train_dict, loaded)
         log_dir = checkpoint.parent
     elif args.init_weights:  # both agents, their critics, the VAE and tau from a stage-2 file (e.g. the shipped one)
-        init = load_init_weights(args.init_weights, MULTI_AGENT_FORMAT, 2,
-                                 "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead")
-        adopt_architecture(train_dict, init)
+        loaded = load_init_weights(args.init_weights, MULTI_AGENT_FORMAT, 2,
+                                   "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead", args.device)
+        adopt_architecture(train_dict, loaded)
         log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
     else:
         if needs_stage1(train_dict):  # found before the env is built, so a missing one fails fast
@@ -215,11 +217,12 @@ def run_stage2(args: argparse.Namespace, cfg) -> Path:
     runner = MultiAgentRunner(env, train_dict, log_dir=str(log_dir), device=args.device, stage1_checkpoint=stage1)
     runner.add_git_repo_to_log(__file__)
     if checkpoint is not None:
-        runner.load(str(checkpoint))
+        runner.load_state(loaded, str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
     elif args.init_weights:
         # as in stage 1: the iteration count carries on (history-encoder cadence); the curriculum starts afresh
-        runner.load(args.init_weights, load_cfg={"actor": True, "critic": True, "iteration": True, "optimizer": False})
+        runner.load_state(loaded, args.init_weights,
+                          load_cfg={"actor": True, "critic": True, "iteration": True, "optimizer": False})
         say(f"[train] both agents from {args.init_weights} (iteration {runner.current_learning_iteration}), "
             "fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""

@@ -316,9 +316,14 @@ class MultiAgentRunner(RoaRunner):
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
              map_location: str | None = None) -> dict | None:
         """Resume: both agents (models, optimizers), the VAE, tau and the iteration count from a stage-2 checkpoint."""
-        loaded = load_checkpoint(path, map_location=map_location or self.device)
+        return self.load_state(load_checkpoint(path, map_location=map_location or self.device), str(path), load_cfg,
+                               strict)
+
+    def load_state(self, loaded: dict, source: str, load_cfg: dict | None = None,
+                   strict: bool = True) -> dict | None:
+        """`load` from a checkpoint dict already read (train.py reads it once, to adopt its architecture)."""
         if loaded.get("format") != MULTI_AGENT_FORMAT:
-            raise ValueError(f"{path} is not a stage-2 checkpoint (format {loaded.get('format')!r}); a stage-1 "
+            raise ValueError(f"{source} is not a stage-2 checkpoint (format {loaded.get('format')!r}); a stage-1 "
                              "checkpoint starts stage 2 through stage1_checkpoint / --stage1-checkpoint")
         load_iteration = self.alg.load(loaded["blind"], load_cfg, strict)
         self.percep_alg.load(loaded["percep"], load_cfg, strict)
@@ -331,7 +336,7 @@ class MultiAgentRunner(RoaRunner):
         self.stage1_info = dict(loaded["stage1"])
         if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
             self.gate.vae = self.vae
-        self.initialized_from = str(path)
+        self.initialized_from = str(source)
         if load_cfg is None:
             self.restore_curriculum(loaded)
         return loaded["infos"]

@@ -280,9 +280,14 @@ class RoaRunner(OnPolicyRunner):
 
         `load_cfg` is rsl-rl's (actor, critic, optimizer, iteration) plus `vae`; None loads everything.
         """
-        loaded = load_checkpoint(path, map_location=map_location or self.device)
+        return self.load_state(load_checkpoint(path, map_location=map_location or self.device), str(path), load_cfg,
+                               strict)
+
+    def load_state(self, loaded: dict, source: str, load_cfg: dict | None = None,
+                   strict: bool = True) -> dict | None:
+        """`load` from a checkpoint dict already read (train.py reads --init-weights once, to check its stage)."""
         if loaded.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format {loaded.get('format')!r})")
+            raise ValueError(f"{source} is not a {CHECKPOINT_FORMAT} checkpoint (format {loaded.get('format')!r})")
         if self.alg.load(loaded, load_cfg, strict):
             self.current_learning_iteration = loaded["iter"]
         if load_cfg is None or load_cfg.get("vae"):
