@@ -33,7 +33,9 @@ class TerrainCfg:
     tile_size: float = 8.0  # m, square tiles (legged_gym / mjlab)
     num_rows: int = 10  # difficulty levels, along world x
     num_cols: int = 20  # columns of types, along world y
-    horizontal_scale: float = 0.05  # m between height samples
+    # m between height samples: a riser spans one cell, so 0.02 keeps every step face within 2 cm of vertical
+    # (81 deg for 0.13 m); at 0.05 a 0.13 m riser was a 69-deg ramp that feet slid up (DESIGN.md, "Vertical risers")
+    horizontal_scale: float = 0.02
     border_size: float = 10.0  # m of flat ground (height 0) around the grid
     base_thickness: float = 1.0  # m of solid hfield below its lowest point (MuJoCo size[3])
     platform_size: float = 2.0  # m, flat square spawn platform at every tile centre
@@ -52,6 +54,10 @@ class TerrainCfg:
     step_height: tuple[float, float] = (0.02, 0.15)
     # Tread width, drawn uniformly per tile: covers the 0.25 m real stairs and the 0.31 m eval stairs.
     step_width: tuple[float, float] = (0.25, 0.31)
+    # "pyramid": steps around the spawn platform, climbed (or descended) in any direction (training tiles);
+    # "straight": one flight along +x from row 0's platform through every row, so a course only climbs (stairs_up)
+    # or only descends (stairs_down) however far a robot walks (the evaluation courses)
+    stairs_layout: str = "pyramid"
     # "Obstacle Height: [3cm, 18cm]" (stage 1 table): each box is +-h or +-h/2 (legged_gym).
     discrete_height: tuple[float, float] = (0.03, 0.18)
     discrete_size: tuple[float, float] = (1.0, 2.0)  # m, box side lengths (legged_gym)
@@ -133,10 +139,12 @@ def slope(grade: float = 0.25, rough: bool = False, num_rows: int = 5, num_cols:
 
 
 def stairs(width: float = 0.31, height: float = 0.13, direction: str = "up", num_rows: int = 5, num_cols: int = 5) -> TerrainCfg:
-    """Defaults: the "Comparison" caption's stairs (width 0.31, height 0.13)."""
+    """Defaults: the "Comparison" caption's stairs (width 0.31, height 0.13), one straight flight along +x from the
+    row-0 platforms: "up" only climbs and "down" only descends for the 4 x 8 m ahead of a row-0 spawn."""
     if direction not in ("up", "down"):
         raise ValueError(f"stairs direction must be 'up' or 'down', got {direction!r}")
-    return _layout(f"stairs_{direction}", num_rows, num_cols, step_width=(width, width), step_height=(height, height))
+    return _layout(f"stairs_{direction}", num_rows, num_cols, step_width=(width, width), step_height=(height, height),
+                   stairs_layout="straight")
 
 
 def discrete(max_height: float = 0.15, num_rows: int = 5, num_cols: int = 5) -> TerrainCfg:

@@ -38,6 +38,7 @@ class _TileCtx:
     rng: np.random.Generator
     cfg: TerrainCfg
     variant: int  # index of this column among the columns of its type
+    row: int = 0  # the tile's row: a straight flight goes on from the rows before it
 
     @property
     def half_platform(self) -> float:
@@ -80,11 +81,19 @@ def _slope(t: _TileCtx):
 def _stairs(t: _TileCtx, up: bool):
     rise = _lerp(t.cfg.step_height, t.difficulty)
     run = float(t.rng.uniform(*t.cfg.step_width))
+    if t.cfg.stairs_layout == "straight":
+        # step m covers x in (half_platform + (m-1) run, half_platform + m run] ahead of the row-0 tile centre, through
+        # every row: the flight never turns back, so a course climbs (or descends) all the way
+        ahead = t.x + t.row * t.cfg.tile_size - t.half_platform
+        n = np.clip(np.ceil(ahead / run - 1e-9), 0, None)
+        n_steps = int(n.max()) if t.row == 0 else 0  # risers in the spawn tile: its "first flight"
+        return (1.0 if up else -1.0) * n * rise, {"step_height": rise, "step_width": run, "num_steps": n_steps,
+                                                   "layout": "straight"}
     n_steps = int(math.floor((t.rim - t.half_platform) / run + 1e-9))
     # step m covers cheb in (half_platform + (m-1) run, half_platform + m run]; the platform is step 0
     n = np.clip(np.ceil((t.cheb - t.half_platform) / run - 1e-9), 0, n_steps)
     h = (n - n_steps) * rise if up else (n_steps - n) * rise
-    return h, {"step_height": rise, "step_width": run, "num_steps": n_steps}
+    return h, {"step_height": rise, "step_width": run, "num_steps": n_steps, "layout": "pyramid"}
 
 
 def _discrete(t: _TileCtx):
@@ -189,6 +198,12 @@ class Terrain:
         """seed, when given, replaces cfg.seed (the env passes its own)."""
         if cfg.type not in ("heightfield", "plane"):
             raise ValueError(f"terrain type must be 'heightfield' or 'plane', got {cfg.type!r}")
+        if cfg.stairs_layout not in ("pyramid", "straight"):
+            raise ValueError(f"terrain.stairs_layout must be 'pyramid' or 'straight', got {cfg.stairs_layout!r}")
+        others = [k for k, v in cfg.mix.items() if v > 0 and k not in ("stairs_up", "stairs_down")]
+        if cfg.stairs_layout == "straight" and others:
+            raise ValueError(f"a straight flight runs through every row, so it cannot share a grid with {others} "
+                             "(fix: terrain.stairs_layout='pyramid', or a mix of stairs only)")
         self.cfg = cfg
         self.is_plane = cfg.type == "plane"
         self.seed = cfg.seed if seed is None else int(seed)
@@ -214,7 +229,7 @@ class Terrain:
                 diff = cfg.difficulty if cfg.difficulty is not None else (r / (rows - 1) if rows > 1 else 1.0)
                 self.tile_difficulty[r, c] = diff
                 if not self.is_plane:
-                    ctx = _TileCtx(x, y, cheb, diff, np.random.default_rng([self.seed, r, c]), cfg, variant)
+                    ctx = _TileCtx(x, y, cheb, diff, np.random.default_rng([self.seed, r, c]), cfg, variant, r)
                     h, params = _BUILDERS[name](ctx)
                     self.heights[b + r * T: b + (r + 1) * T, b + c * T: b + (c + 1) * T] = h
                     self.tile_params[r][c] = params

@@ -11,12 +11,12 @@ from configs import terrain as tc
 from configs.terrain import STAGE1_MIX, STAGE2_MIX, TERRAIN_TYPES, TerrainCfg
 from envs.terrain import Terrain, TerrainCurriculum, column_types, main
 
-HS = 0.05
+HS = TerrainCfg().horizontal_scale
 
 
 def small(cfg: TerrainCfg, **kw) -> TerrainCfg:
     """Shrink an evaluation layout to one 8 m tile with a 1 m border (fast)."""
-    for k, v in dict(num_rows=1, num_cols=1, border_size=1.0, **kw).items():
+    for k, v in {**dict(num_rows=1, num_cols=1, border_size=1.0), **kw}.items():
         setattr(cfg, k, v)
     return cfg
 
@@ -60,6 +60,55 @@ def test_stairs_rise_and_run(direction, width, height):
     assert np.all(np.abs(treads - width) <= HS + 1e-6)
     assert abs(treads.mean() - width) < 0.01
     assert params["step_height"] == pytest.approx(height) and params["step_width"] == pytest.approx(width)
+
+
+def riser_runs(terrain: Terrain, y: float, x0: float, x1: float, rise: float) -> np.ndarray:
+    """Horizontal run of every riser along +x at world y, measured by MuJoCo's own ground: downward mj_ray hits every
+    1 mm; a riser's run is the stretch whose hit height lies strictly between the two treads it joins."""
+    spec = mujoco.MjSpec()
+    terrain.add_to_spec(spec)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)  # places the geom
+    xs = np.arange(x0, x1, 0.001)
+    z = np.empty_like(xs)
+    geomid = np.zeros(1, dtype=np.int32)
+    for k, x in enumerate(xs):
+        z[k] = 50.0 - mujoco.mj_ray(m, d, np.array([x, y, 50.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+    level = np.round(z / rise)  # tread index where the hit is within 2 mm of a tread
+    on_tread = np.abs(z - level * rise) < 0.002
+    between = [n * 0.001 for start, n in runs(~on_tread)]
+    return np.array(between)
+
+
+@pytest.mark.parametrize("layout", ["straight", "pyramid"])
+def test_risers_are_vertical_within_2_cm(layout):
+    """Real stairs have vertical risers: with 5 cm cells a 0.13 m riser was a 69-degree ramp a foot slid up."""
+    cfg = tc.stairs(height=0.13)
+    cfg.stairs_layout = layout
+    t = Terrain(small(cfg, num_rows=2))
+    y = t.tile_origins[0, 0, 1] + 0.0103  # off the cells' shared edges
+    run = riser_runs(t, y, t.tile_origins[0, 0, 0] + 0.5, t.tile_origins[0, 0, 0] + 3.9, 0.13)
+    assert len(run) >= 8  # the risers of the first flight
+    assert run.max() <= 0.021, f"riser runs {run} m: the ground's horizontal resolution makes ramps"
+
+
+@pytest.mark.parametrize("direction,sign", [("up", 1.0), ("down", -1.0)])
+def test_protocol_stairs_only_climb_or_only_descend(direction, sign):
+    """The course does what its name says for the 20 m a 1000-step run at 1 m/s covers (pyramid tiles made a 20 m
+    "down" run climb as much as it descended)."""
+    t = Terrain(tc.stairs(direction=direction, num_cols=1))
+    x0, y0 = t.tile_origins[0, 0, :2]
+    x = x0 + np.arange(-1.0, 24.0, 0.01)
+    h = sign * t.height_at(np.stack([x, np.full_like(x, y0 + 0.003)], axis=-1))
+    assert np.all(np.diff(h) >= -1e-6), "the course turns back"
+    steps = np.round(h[-1] / 0.13)
+    assert steps >= (24.0 - 1.0) / 0.31 - 2  # one riser per tread, all the way
+
+
+def test_straight_stairs_share_no_grid_with_other_types():
+    with pytest.raises(ValueError, match="straight"):
+        Terrain(TerrainCfg(mix={"stairs_up": 0.5, "slope": 0.5}, num_rows=1, num_cols=2, stairs_layout="straight"))
 
 
 @pytest.mark.parametrize("width", [0.15, 0.30, 0.45])
@@ -210,7 +259,7 @@ def test_generation_is_deterministic_given_the_seed():
 def test_training_default_grid_size():
     t = Terrain(tc.stage2())
     assert t.heights.dtype == np.float32
-    assert t.heights.shape == (2 * 200 + 1600 + 1, 2 * 200 + 3200 + 1)
+    assert t.heights.shape == (2 * 500 + 4000 + 1, 2 * 500 + 8000 + 1)  # 0.02 m cells
     assert t.origin_xy == pytest.approx([-10.0, -10.0])
     assert t.tile_origins.shape == (10, 20, 3)
 
