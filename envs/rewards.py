@@ -143,6 +143,7 @@ class RewardManager:
         if cfg.tracking_frame not in ("base", "heading"):
             raise ValueError(f"rewards.tracking_frame must be 'base' or 'heading', got {cfg.tracking_frame!r}")
         self.functions = {n: globals()[f"_reward_{n}"] for n in self.scales}
+        self._termination = list(self.scales).index("termination") if "termination" in self.scales else None
         # one [N, K] running sum and one [K] total (dicts of views by name): a few ops per step, not a few per term
         self._scale_vec = torch.tensor(list(self.scales.values()), device=device)
         self._sums = torch.zeros(num_envs, len(self.scales), device=device)
@@ -160,7 +161,10 @@ class RewardManager:
         self._sums += terms
         total = terms.sum(dim=1)
         if self.cfg.only_positive_rewards:
-            total.clamp_(min=0.0)
+            # legged_gym: the clip keeps every living step's reward >= 0, so ending an episode can never pay; the
+            # termination penalty is added after it, so a fall still costs
+            fall = terms[:, self._termination] if self._termination is not None else 0.0
+            total = (total - fall).clamp(min=0.0) + fall
         return total
 
     def finish_episodes(self, done: torch.Tensor) -> None:
