@@ -4,6 +4,8 @@ Layout: <log_root>/<experiment_name>/<YYYY-mm-dd_HH-MM-SS>[_<run_name>]/model_<k
 A checkpoint is a dict (format `CHECKPOINT_FORMAT`): rsl-rl PPO's keys (actor_state_dict, critic_state_dict,
 optimizer_state_dict), ROA-PPO's optimizer states, the VAE (vae_config, vae_state_dict, vae_optimizer_state_dict,
 vae_tau, vae_tau_paper, vae_tau_stats, vae_holdout_mask), iter, infos, train_cfg, obs_shapes, num_actions.
+A stage-2 checkpoint (`MULTI_AGENT_FORMAT`) holds each agent's PPO keys under `blind` and `percep`, the frozen VAE,
+tau, gate_mode and the stage-1 source (mbc_rl/runners/multi_agent_runner.py).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ from mbc_rl.modules.heightmap_vae import HeightmapVAE
 from rsl_rl.models import MLPModel
 from rsl_rl.utils import resolve_class
 
-CHECKPOINT_FORMAT = "mbc-blind-v1"
+CHECKPOINT_FORMAT = "mbc-blind-v1"  # stage 1
+MULTI_AGENT_FORMAT = "mbc-multi-agent-v1"  # stage 2
 _MODEL_FILE = re.compile(r"^model_(\d+)\.pt$")
 
 
@@ -93,6 +96,18 @@ def resolve_checkpoint(
     return matches[0]
 
 
+def zero_obs(obs_shapes: dict[str, tuple], device: str | torch.device) -> TensorDict:
+    """A one-row TensorDict of zeros with the saved observation groups: enough to build the networks."""
+    return TensorDict({k: torch.zeros(1, *shape, device=device) for k, shape in obs_shapes.items()}, batch_size=[1],
+                      device=device)
+
+
+def build_actor(agent_cfg: dict, obs: TensorDict, num_actions: int, device: str | torch.device, **extra):
+    """One agent's actor as its rsl-rl dict (`actor`, `obs_groups`) describes it; `extra` overrides its settings."""
+    actor_class, actor_cfg = resolve_class(agent_cfg["actor"])
+    return actor_class(obs, agent_cfg["obs_groups"], "actor", num_actions, **{**actor_cfg, **extra}).to(device)
+
+
 @dataclass
 class BlindAgent:
     """The stage-1 artifacts stage 2 starts from."""
@@ -114,13 +129,9 @@ def load_blind_agent(path: str | os.PathLike, device: str | torch.device = "cpu"
         raise ValueError(f"{path} is not a {CHECKPOINT_FORMAT} checkpoint (format {state.get('format')!r})")
     if state["vae_tau"] is None:
         raise ValueError(f"{path} has no tau: stage 1 never measured held-out maps")
-    cfg = state["train_cfg"]
-    obs = TensorDict({k: torch.zeros(1, *shape, device=device) for k, shape in state["obs_shapes"].items()},
-                     batch_size=[1], device=device)
-    num_actions = state["num_actions"]
-    actor_class, actor_cfg = resolve_class(cfg["actor"])
+    cfg, obs = state["train_cfg"], zero_obs(state["obs_shapes"], device)
+    actor = build_actor(cfg, obs, state["num_actions"], device)
     critic_class, critic_cfg = resolve_class(cfg["critic"])
-    actor = actor_class(obs, cfg["obs_groups"], "actor", num_actions, **actor_cfg).to(device)
     critic = critic_class(obs, cfg["obs_groups"], "critic", 1, **critic_cfg).to(device)
     actor.load_state_dict(state["actor_state_dict"])
     critic.load_state_dict(state["critic_state_dict"])

@@ -26,14 +26,16 @@ import torch.nn as nn
 from tensordict import TensorDict
 
 from configs.env import ControlCfg
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_blind_agent, load_checkpoint
+from mbc_rl.agent_obs import summed_action
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, build_actor, load_blind_agent, load_checkpoint, \
+    zero_obs
 from mbc_rl.modules.heightmap_vae import HeightmapVAE
-from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT, MbcDeployPolicy, load_mbc_policy
-from mbc_rl.modules.perceptive_actor import BLIND_ACTION_NOW_KEY
-from rsl_rl.utils import resolve_class
+from mbc_rl.modules.mbc_policy import MbcDeployPolicy, load_mbc_policy
+from mbc_rl.obs_layout import BLIND_ACTION, BLIND_ACTION_NOW, HEIGHTMAP, HISTORY, PERCEP_ACTION, PRIV_ENV, \
+    PRIVILEGED, PROPRIO, PROPRIO_DIM
 
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "resources" / "policies" / "go2_mbc"  # scripts/ship_policy.py
-DEPLOY_INPUTS = ("proprio", "proprio_history", "heightmap", "last_a_percep")
+DEPLOY_INPUTS = MbcDeployPolicy.INPUTS
 DEPLOY_OUTPUTS = ("joint_targets", "actions", "a_percep")
 
 
@@ -101,7 +103,7 @@ class MbcController(nn.Module):
 
     def check_obs(self, obs: TensorDict) -> None:
         """A clear error when the env's observation groups differ from the ones the agents were built for."""
-        for key in ("proprio", "proprio_history", "heightmap"):
+        for key in (PROPRIO, HISTORY, HEIGHTMAP):
             want, got = self.obs_shapes[key], tuple(obs[key].shape[1:])
             if want != got:
                 raise ValueError(f"observation '{key}' is {got} but the controller ({self.source}) expects {want}: "
@@ -111,15 +113,16 @@ class MbcController(nn.Module):
     def act(self, obs: TensorDict) -> ControllerStep:
         if self.last_a_percep is None or self.last_a_percep.shape[0] != obs.batch_size[0]:
             self.begin(obs.batch_size[0])
-        heightmap = obs["heightmap"]
-        targets, actions, a_percep = self.deploy(obs["proprio"], obs["proprio_history"], heightmap,
-                                                 self.last_a_percep)
+        heightmap = obs[HEIGHTMAP]
+        targets, actions, a_percep = self.deploy(obs[PROPRIO], obs[HISTORY], heightmap, self.last_a_percep)
+        a_blind = actions - a_percep
         if not self.percep_on:  # the perceptive agent switched off: the blind agent sees and applies a_percep = 0
-            actions, a_percep = actions - a_percep, torch.zeros_like(a_percep)
+            a_percep = torch.zeros_like(a_percep)
+            actions = summed_action(a_blind, a_percep)
             targets = self.deploy.joint_targets(actions)
         self.last_a_percep = a_percep
         errors = self.vae.reconstruction_error(heightmap)
-        return ControllerStep(actions=actions, a_blind=actions - a_percep, a_percep=a_percep, joint_targets=targets,
+        return ControllerStep(actions=actions, a_blind=a_blind, a_percep=a_percep, joint_targets=targets,
                               recon_error=errors, familiar=errors <= self.tau)
 
     def reset_envs(self, dones: torch.Tensor) -> None:
@@ -150,19 +153,18 @@ def obs_shapes_for(task: str = "go2_mbc") -> dict[str, tuple[int, ...]]:
     cfg = envs.make_env_cfg(task)
     h = cfg.heightmap
     points = [int(round((hi - lo) / h.spacing)) + 1 for lo, hi in (h.x_range, h.y_range)]
-    return {"proprio": (envs.PROPRIO_DIM,), "proprio_history": (envs.PROPRIO_DIM * cfg.obs.history_length,),
-            "privileged": (envs.PRIV_ENV.stop,), "heightmap": (points[0] * points[1],)}
+    return {PROPRIO: (PROPRIO_DIM,), HISTORY: (PROPRIO_DIM * cfg.obs.history_length,), PRIVILEGED: (PRIV_ENV.stop,),
+            HEIGHTMAP: (points[0] * points[1],)}
 
 
 def _agent_obs(obs_shapes: dict[str, tuple], num_actions: int, device: torch.device) -> TensorDict:
     """A one-row TensorDict with every key either actor reads (the agents' action groups included)."""
-    shapes = {**obs_shapes, "a_percep": (num_actions,), "a_blind": (num_actions,), BLIND_ACTION_NOW_KEY: (num_actions,)}
-    return TensorDict({k: torch.zeros(1, *s, device=device) for k, s in shapes.items()}, batch_size=[1], device=device)
+    actions = {PERCEP_ACTION: (num_actions,), BLIND_ACTION: (num_actions,), BLIND_ACTION_NOW: (num_actions,)}
+    return zero_obs({**obs_shapes, **actions}, device)
 
 
 def _build_actor(agent_cfg: dict, obs: TensorDict, num_actions: int, device: torch.device, **extra) -> nn.Module:
-    actor_class, actor_cfg = resolve_class(agent_cfg["actor"])
-    return actor_class(obs, agent_cfg["obs_groups"], "actor", num_actions, **{**actor_cfg, **extra}).to(device).eval()
+    return build_actor(agent_cfg, obs, num_actions, device, **extra).eval()
 
 
 def random_controller(obs_shapes: dict[str, tuple] | None = None, device: str | torch.device = "cpu",

@@ -84,7 +84,6 @@ def snapshot(runner, path: str | None) -> dict:
 
 def worker(record_dir: Path, train_args: list[str]) -> None:
     import train
-    from mbc_rl.runners.multi_agent_runner import MultiAgentRunner
     from mbc_rl.runners.roa_runner import RoaRunner
 
     records: list[dict] = []
@@ -96,8 +95,7 @@ def worker(record_dir: Path, train_args: list[str]) -> None:
             return path
         return wrapper
 
-    for cls in (RoaRunner, MultiAgentRunner):  # each defines its own save_checkpoint
-        cls.save_checkpoint = recorded(cls.save_checkpoint)
+    RoaRunner.save_checkpoint = recorded(RoaRunner.save_checkpoint)  # both stages' (MultiAgentRunner inherits it)
     train.main(train_args)
     (record_dir / f"rank{os.environ['RANK']}.json").write_text(json.dumps(records))
 

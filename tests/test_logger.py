@@ -4,7 +4,7 @@ import statistics
 
 import torch
 
-from mbc_rl.runners.roa_runner import RoaLogger
+from mbc_rl.runners.logger import RoaLogger
 from rsl_rl.utils.logger import Logger
 
 

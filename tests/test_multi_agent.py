@@ -22,7 +22,9 @@ from configs.train import train_cfg
 from mbc_rl import checkpoint as ckpt
 from mbc_rl.algorithms.perception_gate import GateStatistics, PerceptionGate, gated_action_penalty
 from mbc_rl.modules.heightmap_vae import HeightmapVAE
-from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT, MbcPolicy, load_mbc_policy
+from mbc_rl.checkpoint import MULTI_AGENT_FORMAT
+from mbc_rl.controller import load_controller
+from mbc_rl.modules.mbc_policy import MbcDeployPolicy, load_mbc_policy
 from mbc_rl.runners.multi_agent_runner import (
     MultiAgentRunner,
     adopt_architecture,
@@ -164,10 +166,12 @@ def test_a_zero_initialised_perceptive_agent_starts_as_the_blind_controller(stag
     runner = make_runner(stage1_path)
     obs = runner.env.get_observations()
     with torch.inference_mode():
-        a_blind, a_percep, percep_mean = runner.act(obs)
-        blind_mean = runner.alg.actor.output_mean
+        actions, agents = runner.act(obs)
+        blind_mean, percep_mean = runner.alg.actor.output_mean, agents["a_percep"]
+    a_percep = runner.percep_alg.transition.actions  # the sample
+    torch.testing.assert_close(actions, agents["a_blind"] + a_percep)  # the env gets the summed sample
     assert torch.all(percep_mean == 0) and a_percep.abs().max() > 0  # mean 0, exploration noise only
-    deploy = runner.deploy_policy()
+    deploy = MbcDeployPolicy(runner.alg.get_policy(), runner.percep_alg.get_policy()).eval()
     actions, percep_part = deploy(obs["proprio"], obs["proprio_history"], obs["heightmap"], torch.zeros(8, 12))
     assert torch.all(percep_part == 0)
     torch.testing.assert_close(actions, runner.alg.actor.deploy_forward(obs))
@@ -182,7 +186,8 @@ def test_the_perceptive_noise_is_capped_at_its_initial_std(stage1_path):
     with torch.no_grad():
         distribution.std_param.fill_(2 * cap)  # where an unclamped parameter drifts
     with torch.inference_mode():
-        _, a_percep, percep_mean = runner.act(runner.env.get_observations())
+        _, agents = runner.act(runner.env.get_observations())
+    a_percep, percep_mean = runner.percep_alg.transition.actions, agents["a_percep"]
     torch.testing.assert_close(distribution.std, torch.full_like(distribution.std, cap))
     assert (a_percep - percep_mean).std().item() < 1.3 * cap  # the sampled noise too, not only the logged std
     assert make_runner(stage1_path, percep_policy__max_std=1.0).percep_alg.actor.distribution.std_range[1] == 1.0
@@ -408,20 +413,21 @@ def test_the_deploy_controller_from_a_checkpoint(stage2_run, tmp_path):
         torch.testing.assert_close(a_percep, runner.percep_alg.actor.deploy_forward(o))
     torch.testing.assert_close(actions, a_blind + a_percep)
 
-    runner.export_policy_to_jit(str(tmp_path))
+    torch.jit.script(deploy).save(str(tmp_path / "policy.pt"))
     scripted = torch.jit.load(str(tmp_path / "policy.pt"))
     dark = torch.zeros_like(obs["heightmap"])  # lidar off: the controller runs on a zero height map
     for heightmap in (obs["heightmap"], dark):
         torch.testing.assert_close(scripted(obs["proprio"], obs["proprio_history"], heightmap, last),
                                    deploy(obs["proprio"], obs["proprio_history"], heightmap, last))
 
-    policy: MbcPolicy = runner.get_inference_policy()
-    first_actions = policy(obs)
-    torch.testing.assert_close(policy.last_a_percep, a_percep_for(deploy, obs, torch.zeros(8, 12)))
+    controller = load_controller(log_dir / "model_2.pt")  # play / eval: it holds a_percep_{t-1} per robot
+    first = controller.act(obs)
+    torch.testing.assert_close(first.a_percep, a_percep_for(deploy, obs, torch.zeros(8, 12)))
+    torch.testing.assert_close(first.actions, first.a_blind + first.a_percep)
     dones = torch.zeros(8, dtype=torch.bool)
     dones[:3] = True
-    policy.reset(dones)
-    assert torch.all(policy.last_a_percep[:3] == 0) and torch.isfinite(first_actions).all()
+    controller.reset_envs(dones)
+    assert torch.all(controller.last_a_percep[:3] == 0) and torch.isfinite(first.actions).all()
 
 
 def a_percep_for(deploy, obs, last: torch.Tensor) -> torch.Tensor:

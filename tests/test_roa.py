@@ -19,7 +19,7 @@ from mbc_rl.algorithms.roa_ppo import (
     roa_regularizer,
 )
 from mbc_rl.modules.roa_actor import RoaActor
-from mbc_rl.runners.roa_runner import AgentActionObs
+from mbc_rl.agent_obs import AgentActionObs
 from tests.fake_env import FakeLeggedEnv
 
 

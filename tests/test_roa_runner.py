@@ -17,7 +17,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from configs.train import stage1_blind
 from mbc_rl import checkpoint as ckpt
-from mbc_rl.runners.roa_runner import AgentActionObs, RoaRunner
+from mbc_rl.agent_obs import AgentActionObs
+from mbc_rl.runners.roa_runner import RoaRunner
 from tests.fake_env import FakeLeggedEnv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -213,12 +214,14 @@ def test_a_rollout_with_an_external_perceptive_action(trained_run):
 
 def test_exported_policy_file_equals_eager(trained_run, tmp_path):
     runner, _, _ = trained_run
-    runner.export_policy_to_jit(str(tmp_path))
+    torch.jit.script(runner.alg.get_policy().as_jit()).save(str(tmp_path / "policy.pt"))
     policy = torch.jit.load(str(tmp_path / "policy.pt"))
     obs = runner.env.get_observations()
     obs["a_percep"] = torch.randn_like(obs["a_percep"])
     actions = policy(obs["proprio"], obs["proprio_history"], obs["a_percep"])
-    torch.testing.assert_close(actions, runner.get_inference_policy()(obs), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(actions, runner.alg.get_policy().deploy_forward(obs), rtol=1e-5, atol=1e-6)
+    with pytest.raises(NotImplementedError, match="load_controller"):  # deploy has one home: mbc_rl/controller.py
+        runner.get_inference_policy()
 
 
 # --- train.py on the real env (runs in CI: `make test`) --------------------------------------------------------

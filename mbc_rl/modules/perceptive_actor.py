@@ -12,15 +12,13 @@ The critic is rsl-rl's stock `MLPModel` on the global state.
 
 from __future__ import annotations
 
-import copy
-
 import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
+from mbc_rl.modules.deploy_policy import DeployPolicy
+from mbc_rl.obs_layout import BLIND_ACTION, BLIND_ACTION_NOW, HEIGHTMAP, PERCEP_ACTION, PROPRIO
 from rsl_rl.models import MLPModel
-
-BLIND_ACTION_NOW_KEY = "a_blind_now"  # the blind actor's mean action of this step (docs/DESIGN.md, stage 2)
 
 
 class PerceptiveActor(MLPModel):
@@ -36,9 +34,9 @@ class PerceptiveActor(MLPModel):
         activation: str = "elu",
         obs_normalization: bool = False,
         distribution_cfg: dict | None = None,
-        proprio_key: str = "proprio",
-        heightmap_key: str = "heightmap",
-        blind_action_key: str = BLIND_ACTION_NOW_KEY,
+        proprio_key: str = PROPRIO,
+        heightmap_key: str = HEIGHTMAP,
+        blind_action_key: str = BLIND_ACTION_NOW,
         zero_init_output: bool = True,
     ) -> None:
         roles = [proprio_key, heightmap_key, blind_action_key]
@@ -66,35 +64,17 @@ class PerceptiveActor(MLPModel):
         return PerceptiveDeployPolicy(self)
 
 
-class PerceptiveDeployPolicy(nn.Module):
+class PerceptiveDeployPolicy(DeployPolicy):
     """(proprio, heightmap, a_blind) -> mean perceptive action. A height map of zeros is a valid input (lidar off)."""
 
-    is_recurrent: bool = False
+    INPUTS = (PROPRIO, HEIGHTMAP, BLIND_ACTION)
+    OUTPUTS = (PERCEP_ACTION,)
 
     def __init__(self, actor: PerceptiveActor) -> None:
-        super().__init__()
-        self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
-        self.mlp = copy.deepcopy(actor.mlp)
-        self.deterministic_output = actor.distribution.as_deterministic_output_module() if actor.distribution \
-            is not None else nn.Identity()
+        super().__init__(actor.input_dims)
+        self.copy_actor_head(actor)
         self.proprio_dim, self.heightmap_dim, self.blind_action_dim = actor.input_dims
 
     def forward(self, proprio: torch.Tensor, heightmap: torch.Tensor, a_blind: torch.Tensor) -> torch.Tensor:
         x = self.obs_normalizer(torch.cat([proprio, heightmap, a_blind], dim=-1))
         return self.deterministic_output(self.mlp(x))
-
-    @torch.jit.export
-    def reset(self) -> None:
-        """Stateless policy: nothing to reset (kept for rsl-rl's exporter interface)."""
-
-    def get_dummy_inputs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return (torch.zeros(1, self.proprio_dim), torch.zeros(1, self.heightmap_dim),
-                torch.zeros(1, self.blind_action_dim))
-
-    @property
-    def input_names(self) -> list[str]:
-        return ["proprio", "heightmap", "a_blind"]
-
-    @property
-    def output_names(self) -> list[str]:
-        return ["a_percep"]

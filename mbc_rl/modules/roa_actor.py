@@ -21,7 +21,8 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
-from envs import PRIV_ENV, PRIV_LIN_VEL  # the env contract's slices of `privileged` (docs/DESIGN.md)
+from mbc_rl.modules.deploy_policy import DeployPolicy
+from mbc_rl.obs_layout import HISTORY, PERCEP_ACTION, PRIV_ENV, PRIV_LIN_VEL, PRIVILEGED, PROPRIO
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, HiddenState
 from rsl_rl.utils import resolve_nn_activation
@@ -81,10 +82,10 @@ class RoaActor(MLPModel):
         activation: str = "elu",
         obs_normalization: bool = False,
         distribution_cfg: dict | None = None,
-        proprio_key: str = "proprio",
-        history_key: str = "proprio_history",
-        privileged_key: str = "privileged",
-        percep_action_key: str = "a_percep",
+        proprio_key: str = PROPRIO,
+        history_key: str = HISTORY,
+        privileged_key: str = PRIVILEGED,
+        percep_action_key: str = PERCEP_ACTION,
         latent_dim: int = 16,
         priv_encoder_dims: tuple[int, ...] | list[int] = (256, 128),
         estimator_dims: tuple[int, ...] | list[int] = (256, 128),
@@ -187,19 +188,16 @@ class RoaActor(MLPModel):
         return RoaDeployPolicy(self)
 
 
-class RoaDeployPolicy(nn.Module):
+class RoaDeployPolicy(DeployPolicy):
     """What runs on the robot: (proprio, proprio_history, a_percep) -> mean action. No privileged input."""
 
-    is_recurrent: bool = False
+    INPUTS = (PROPRIO, HISTORY, PERCEP_ACTION)
 
     def __init__(self, actor: RoaActor) -> None:
-        super().__init__()
-        self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
+        super().__init__([actor.proprio_dim, actor.history_dim, actor.percep_action_dim])
+        self.copy_actor_head(actor)
         self.estimator = copy.deepcopy(actor.estimator)
         self.history_encoder = copy.deepcopy(actor.history_encoder)
-        self.mlp = copy.deepcopy(actor.mlp)
-        self.deterministic_output = actor.distribution.as_deterministic_output_module() if actor.distribution \
-            is not None else nn.Identity()
         self.proprio_dim = actor.proprio_dim
         self.history_length = actor.history_length
         self.percep_action_dim = actor.percep_action_dim
@@ -210,19 +208,3 @@ class RoaDeployPolicy(nn.Module):
         history = self.obs_normalizer(frames).reshape(-1, self.history_length * self.proprio_dim)
         latent = torch.cat([o_t, self.estimator(history), self.history_encoder(history), a_percep], dim=-1)
         return self.deterministic_output(self.mlp(latent))
-
-    @torch.jit.export
-    def reset(self) -> None:
-        """Stateless policy: nothing to reset (kept for rsl-rl's exporter interface)."""
-
-    def get_dummy_inputs(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return (torch.zeros(1, self.proprio_dim), torch.zeros(1, self.history_length * self.proprio_dim),
-                torch.zeros(1, self.percep_action_dim))
-
-    @property
-    def input_names(self) -> list[str]:
-        return ["proprio", "proprio_history", "a_percep"]
-
-    @property
-    def output_names(self) -> list[str]:
-        return ["actions"]

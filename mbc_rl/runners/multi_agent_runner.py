@@ -4,50 +4,38 @@ Two agents, each with its own actor, critic, rollout storage, advantages, Adam a
 - blind: `RoaPPO` (stage 1's algorithm, the stage-2 table's Blind column), `self.alg`; its weights come from a
   stage-1 checkpoint (or from scratch, an ablation); ROA losses and the every-20-iterations history-encoder cadence
   as in stage 1;
-- perceptive: `PerceptivePPO` (rsl-rl PPO + the gated action penalty), `self.percep_alg`, a new `PerceptiveActor`.
+- perceptive: `PerceptivePPO` (the shared PPO + the gated action penalty), `self.percep_alg`, a `PerceptiveActor`.
 
-Per step t (docs/DESIGN.md, "Stage 2: MAPPO and the perception gate"):
+Per step t (docs/DESIGN.md, "Stage 2: MAPPO and the perception gate"; the groups: mbc_rl/agent_obs.py):
     a_blind  ~ pi_blind(o_t, v_hat, z, a_percep = mean a_percep_{t-1})      sampled first
     a_percep ~ pi_percep(o_t, h_t, a_blind_now = mean a_blind_t)            I_t = [E(h_t) <= tau] stored with it
     env.step(a_blind + a_percep); both agents store the env's reward
-Both critics read [o_t, v_t, e_t, h_t, a_percep, a_blind] with a_percep = the perceptive mean of t-1 and a_blind =
-the applied blind action of t-1 (zero after a reset). The frozen stage-1 VAE and tau live in the checkpoint.
-Under torchrun both agents average their gradients over the ranks (RoaRunner's setup); rank 0 logs and saves.
+The loop is RoaRunner's; this runner overrides the steps that differ (act, update, logs, checkpoint keys). The
+frozen stage-1 VAE and tau live in the checkpoint. Under torchrun both agents average their gradients over the ranks.
 """
 
 from __future__ import annotations
 
 import copy
 import os
-import time
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict
 
 from configs.terrain import TERRAIN_TYPES
+from mbc_rl.agent_obs import perceptive_obs, summed_action
 from mbc_rl.algorithms.perception_gate import GateStatistics, PerceptionGate
-from mbc_rl.algorithms.perceptive_ppo import GATE_KEY, PerceptivePPO
+from mbc_rl.algorithms.perceptive_ppo import PerceptivePPO
 from mbc_rl.algorithms.roa_ppo import RoaPPO
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, atomic_save, checkpoints_in, load_checkpoint, resolve_checkpoint
-from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT, MbcDeployPolicy, MbcPolicy
-from mbc_rl.modules.perceptive_actor import BLIND_ACTION_NOW_KEY
-from mbc_rl.runners.roa_runner import PERCEP_ACTION_KEY, AgentActionObs, RoaRunner
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, checkpoints_in, load_checkpoint, \
+    resolve_checkpoint
+from mbc_rl.obs_layout import PERCEP_ACTION
+from mbc_rl.runners.roa_runner import RoaRunner
 from rsl_rl.env import VecEnv
-from rsl_rl.utils import check_nan, resolve_callable
+from rsl_rl.utils import resolve_callable
 
 ARCHITECTURE_KEYS = ("obs_groups", "actor", "critic")
-
-
-class MultiAgentActionObs(AgentActionObs):
-    """AgentActionObs that also records the perceptive agent's action, for the next step's `a_percep` key."""
-
-    def step(self, actions: torch.Tensor, a_blind: torch.Tensor | None = None, a_percep: torch.Tensor | None = None):
-        obs, rewards, dones, extras = super().step(actions, a_blind=a_blind)
-        if a_percep is not None:
-            self.a_percep = torch.where(dones.view(-1, 1).bool(), torch.zeros_like(a_percep), a_percep.to(self.device))
-            obs[PERCEP_ACTION_KEY] = self.a_percep  # `obs` is the wrapper's own shallow copy
-        return obs, rewards, dones, extras
 
 
 def needs_stage1(train_cfg: dict) -> bool:
@@ -117,6 +105,7 @@ class MultiAgentRunner(RoaRunner):
 
     alg: RoaPPO  # the blind agent, as in stage 1
     percep_alg: PerceptivePPO
+    FORMAT = MULTI_AGENT_FORMAT
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu",
                  stage1_checkpoint: str | os.PathLike | None = None) -> None:
@@ -125,7 +114,6 @@ class MultiAgentRunner(RoaRunner):
             if stage1.get("format") != CHECKPOINT_FORMAT:
                 raise ValueError(f"{stage1_checkpoint} is not a stage-1 checkpoint (format {stage1.get('format')!r})")
             train_cfg = adopt_architecture(train_cfg, stage1)
-        env = env if isinstance(env, MultiAgentActionObs) else MultiAgentActionObs(env)
         super().__init__(env, train_cfg, log_dir, device)
         self.vae.freeze()  # a fixed familiarity test in stage 2, never trained
         # Without the VAE gate, the VAE only reports errors, and only once a stage-1 one is loaded
@@ -139,7 +127,7 @@ class MultiAgentRunner(RoaRunner):
         # The perceptive storage keeps only what its actor and critic read (no proprio history: half the memory)
         self.percep_keys = [k for k in dict.fromkeys(groups["actor"] + groups["critic"]) if k in obs.keys()]
         zeros = torch.zeros(self.env.num_envs, device=self.device)
-        percep_obs = self.perceptive_obs(obs, torch.zeros_like(obs[PERCEP_ACTION_KEY]), zeros)
+        percep_obs = perceptive_obs(obs, self.percep_keys, torch.zeros_like(obs[PERCEP_ACTION]), zeros)
         percep_cfg = {**self.cfg["percep"], "num_steps_per_env": self.cfg["num_steps_per_env"],
                       "multi_gpu": self.cfg["multi_gpu"]}
         alg_class = resolve_callable(percep_cfg["algorithm"]["class_name"])
@@ -157,6 +145,10 @@ class MultiAgentRunner(RoaRunner):
             self.initialized_from = "scratch"
         if self.cfg["percep_critic_init"] == "blind":
             self._copy_blind_critic()
+
+    @property
+    def agents(self) -> tuple:
+        return (self.alg, self.percep_alg)
 
     # --- initialisation -------------------------------------------------------------------------------------------
     def load_stage1(self, state: dict, source: str = "") -> None:
@@ -183,35 +175,28 @@ class MultiAgentRunner(RoaRunner):
                              f"{self.cfg['percep']['critic']}")
         self.percep_alg.critic.load_state_dict(self.alg.critic.state_dict())
 
-    def broadcast_parameters(self) -> None:
-        """Rank 0's blind agent, VAE and perceptive agent on every rank before training."""
-        super().broadcast_parameters()
-        self.percep_alg.broadcast_parameters()
-
-    def _check_ready(self) -> None:
+    # --- the loop's stage-2 steps ---------------------------------------------------------------------------------
+    def _start_learning(self, init_at_random_ep_len: bool) -> TensorDict:
         if self.initialized_from is None:
             raise RuntimeError("the stage-2 runner has no initial weights: pass stage1_checkpoint= (a new run) or "
                                "load() a stage-2 checkpoint (resume)")
         if not self.gate.ready:
             raise RuntimeError("the perception gate has no tau: load a stage-1 checkpoint or set gate.tau")
+        return super()._start_learning(init_at_random_ep_len)
 
-    # --- one step of both agents ----------------------------------------------------------------------------------
-    def perceptive_obs(self, obs: TensorDict, a_blind_now: torch.Tensor, gate: torch.Tensor) -> TensorDict:
-        """The perceptive agent's view: its env groups plus this step's blind mean action and the gate I_t."""
-        out = obs.select(*self.percep_keys)  # a new TensorDict sharing the tensors: the blind agent's is untouched
-        out[BLIND_ACTION_NOW_KEY] = a_blind_now
-        out[GATE_KEY] = gate
-        return out
+    def begin_iteration(self, it: int) -> None:
+        super().begin_iteration(it)
+        self.gate_stats.reset()
 
-    def act(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(a_blind, a_percep) sampled in the stage-2 order, and the perceptive mean (next step's a_percep)."""
+    def act(self, obs: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Both agents in the stage-2 order; the summed action, and each agent's for the next step's groups."""
         a_blind = self.alg.act(obs)
         blind_mean = self.alg.actor.output_mean
         gate, errors = self.gate(obs[self.heightmap_key])
-        a_percep = self.percep_alg.act(self.perceptive_obs(obs, blind_mean, gate))
+        a_percep = self.percep_alg.act(perceptive_obs(obs, self.percep_keys, blind_mean, gate))
         percep_mean = self.percep_alg.actor.output_mean
         self.gate_stats.add(gate, errors, percep_mean, self.env_tile_types())
-        return a_blind, a_percep, percep_mean
+        return summed_action(a_blind, a_percep), {"a_blind": a_blind, "a_percep": percep_mean}
 
     def env_tile_types(self) -> torch.Tensor | None:
         """Each env's current tile type [N] (None without a terrain grid)."""
@@ -219,65 +204,12 @@ class MultiAgentRunner(RoaRunner):
             return None
         return self.tile_types[self.env.curriculum.levels, self.env.curriculum.cols]
 
-    def collect_rollout(self, obs: TensorDict) -> TensorDict:
-        """num_steps_per_env steps into both storages, then both agents' returns; returns the last observation."""
-        with torch.inference_mode():
-            for _ in range(self.cfg["num_steps_per_env"]):
-                a_blind, a_percep, percep_mean = self.act(obs)
-                obs, rewards, dones, extras = self.env.step((a_blind + a_percep).to(self.env.device),
-                                                            a_blind=a_blind, a_percep=percep_mean)
-                if self.cfg.get("check_for_nan", True):
-                    check_nan(obs, rewards, dones)
-                obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
-                self.alg.process_env_step(obs, rewards, dones, extras)  # cooperative: one reward for both
-                self.percep_alg.process_env_step(obs, rewards, dones, extras)
-                self.logger.process_env_step(rewards, dones, extras)
-            self.alg.compute_returns(obs)
-            self.percep_alg.compute_returns(obs)
-        return obs
+    def update(self) -> dict[str, float]:
+        loss_dict = {f"blind/{k}": v for k, v in self.alg.update().items()}
+        loss_dict.update({f"percep/{k}": v for k, v in self.percep_alg.update().items()})
+        return loss_dict
 
-    # --- training loop --------------------------------------------------------------------------------------------
-    def train_mode(self) -> None:
-        self.alg.train_mode()
-        self.percep_alg.train_mode()
-
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        self._check_ready()
-        obs = self._start_learning(init_at_random_ep_len)
-        start_it = self.current_learning_iteration
-        total_it = start_it + num_learning_iterations
-        for it in range(start_it, total_it):
-            start = time.time()
-            self.alg.begin_iteration(it)
-            self.gate_stats.reset()
-            obs = self.collect_rollout(obs)
-            collect_time = time.time() - start
-            start = time.time()
-            scalars = self._agent_scalars()
-            loss_dict = {f"blind/{k}": v for k, v in self.alg.update().items()}
-            loss_dict.update({f"percep/{k}": v for k, v in self.percep_alg.update().items()})
-            learn_time = time.time() - start
-            self.current_learning_iteration = it + 1
-            self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
-                            learn_time=learn_time, loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
-                            action_std=self.alg.get_policy().output_std, rnd_weight=None)
-            gate = self.gate_stats.summary(TERRAIN_TYPES if self.tile_types is not None else None)
-            if self.gate.vae is None:  # no VAE loaded: no reconstruction errors to report
-                gate = {k: v for k, v in gate.items() if not k.startswith("recon_error")}
-            scalars.update({f"Gate/{k}": v for k, v in gate.items()})
-            if self.gate.tau is not None:
-                scalars["Gate/tau"] = self.gate.tau
-            scalars.update({"LearningRate/blind": self.alg.learning_rate,
-                            "LearningRate/percep": self.percep_alg.learning_rate,
-                            "ROA/reg_coef": self.alg.roa_reg_coef,
-                            "ROA/history_iteration": float(self.alg.history_iteration)})
-            self._log_scalars(it, scalars)
-            if self.current_learning_iteration % self.cfg["save_interval"] == 0:
-                self.save_checkpoint()
-        if self._saved_at != self.current_learning_iteration:
-            self.save_checkpoint()
-
-    def _agent_scalars(self) -> dict[str, float]:
+    def rollout_scalars(self) -> dict[str, float]:
         """Each agent's rollout: its stored (time-out bootstrapped) reward, return, value, action size and std."""
         out = {}
         for name, alg in (("blind", self.alg), ("percep", self.percep_alg)):
@@ -289,46 +221,35 @@ class MultiAgentRunner(RoaRunner):
                         f"Agent/{name}/mean_action_std": alg.get_policy().output_std.mean().item()})
         return out
 
+    def iteration_scalars(self) -> dict[str, float]:
+        gate = self.gate_stats.summary(TERRAIN_TYPES if self.tile_types is not None else None)
+        if self.gate.vae is None:  # no VAE loaded: no reconstruction errors to report
+            gate = {k: v for k, v in gate.items() if not k.startswith("recon_error")}
+        out = {f"Gate/{k}": v for k, v in gate.items()}
+        if self.gate.tau is not None:
+            out["Gate/tau"] = self.gate.tau
+        out.update({"LearningRate/blind": self.alg.learning_rate, "LearningRate/percep": self.percep_alg.learning_rate})
+        return {**out, **super().iteration_scalars()}
+
     # --- checkpoints ----------------------------------------------------------------------------------------------
-    def save_checkpoint(self) -> str | None:
-        """model_<completed iterations>.pt in the log dir (needs a writer: rank 0); tau is fixed in stage 2."""
-        self._saved_at = self.current_learning_iteration
-        if self.logger.writer is None:
-            return None
-        path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
-        self.save(path)
-        return path
+    def measure_tau(self) -> None:
+        """Nothing: tau is fixed in stage 2."""
 
-    def save(self, path: str, infos: dict | None = None) -> None:
-        saved = {
-            "format": MULTI_AGENT_FORMAT, "iter": self.current_learning_iteration, "infos": infos,
-            "train_cfg": self.cfg, "obs_shapes": self.obs_shapes, "num_actions": self.env.num_actions,
-            "blind": self.alg.save(), "percep": self.percep_alg.save(),
-            "vae_config": dict(self.vae.config), "vae_state_dict": self.vae.state_dict(),
-            "vae_tau": self.vae_trainer.tau, "vae_tau_paper": self.vae_trainer.tau_paper,
-            "vae_tau_stats": dict(self.vae_trainer.tau_stats),
-            "tau": self.gate.tau, "gate_mode": self.gate.mode, "stage1": dict(self.stage1_info),
-            **self.curriculum_state(),
-        }
-        atomic_save(saved, path)
-        self.logger.save_model(path, self.current_learning_iteration)
+    def checkpoint_state(self) -> dict:
+        return {"blind": self.alg.save(), "percep": self.percep_alg.save(),
+                "vae_config": dict(self.vae.config), "vae_state_dict": self.vae.state_dict(),
+                "vae_tau": self.vae_trainer.tau, "vae_tau_paper": self.vae_trainer.tau_paper,
+                "vae_tau_stats": dict(self.vae_trainer.tau_stats),
+                "tau": self.gate.tau, "gate_mode": self.gate.mode, "stage1": dict(self.stage1_info)}
 
-    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
-             map_location: str | None = None) -> dict | None:
-        """Resume: both agents (models, optimizers), the VAE, tau and the iteration count from a stage-2 checkpoint."""
-        return self.load_state(load_checkpoint(path, map_location=map_location or self.device), str(path), load_cfg,
-                               strict)
+    def format_error(self, source: str, fmt) -> str:
+        return (f"{source} is not a stage-2 checkpoint (format {fmt!r}); a stage-1 checkpoint starts stage 2 through "
+                "stage1_checkpoint / --stage1-checkpoint")
 
-    def load_state(self, loaded: dict, source: str, load_cfg: dict | None = None,
-                   strict: bool = True) -> dict | None:
-        """`load` from a checkpoint dict already read (train.py reads it once, to adopt its architecture)."""
-        if loaded.get("format") != MULTI_AGENT_FORMAT:
-            raise ValueError(f"{source} is not a stage-2 checkpoint (format {loaded.get('format')!r}); a stage-1 "
-                             "checkpoint starts stage 2 through stage1_checkpoint / --stage1-checkpoint")
+    def restore_state(self, loaded: dict, source: str, load_cfg: dict | None, strict: bool) -> bool:
+        """Both agents (models, optimizers), the frozen VAE, tau and the stage-1 source."""
         load_iteration = self.alg.load(loaded["blind"], load_cfg, strict)
         self.percep_alg.load(loaded["percep"], load_cfg, strict)
-        if load_iteration:
-            self.current_learning_iteration = loaded["iter"]
         self.vae.load_state_dict(loaded["vae_state_dict"])
         self.vae.freeze()
         self.vae_trainer.tau, self.vae_trainer.tau_stats = loaded["vae_tau"], dict(loaded["vae_tau_stats"])
@@ -337,28 +258,4 @@ class MultiAgentRunner(RoaRunner):
         if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
             self.gate.vae = self.vae
         self.initialized_from = str(source)
-        if load_cfg is None:
-            self.restore_curriculum(loaded)
-        return loaded["infos"]
-
-    # --- deploy ---------------------------------------------------------------------------------------------------
-    def deploy_policy(self) -> MbcDeployPolicy:
-        """A snapshot of both actors as the stateless controller (mbc_rl/modules/mbc_policy.py)."""
-        return MbcDeployPolicy(self.alg.get_policy(), self.percep_alg.get_policy()).eval()
-
-    def get_inference_policy(self, device: str | None = None) -> MbcPolicy:
-        """`actions = policy(obs)` on env TensorDicts; call `policy.reset(dones)` after each env step."""
-        self.alg.eval_mode()
-        self.percep_alg.eval_mode()
-        return MbcPolicy(self.deploy_policy(), self.env.num_envs, device or self.device)
-
-    def export_policy_to_jit(self, path: str, filename: str = "policy.pt") -> None:
-        os.makedirs(path, exist_ok=True)
-        torch.jit.script(self.deploy_policy().to("cpu")).save(os.path.join(path, filename))
-
-    def export_policy_to_onnx(self, path: str, filename: str = "policy.onnx", verbose: bool = False) -> None:
-        model = self.deploy_policy().to("cpu")
-        os.makedirs(path, exist_ok=True)
-        torch.onnx.export(model, model.get_dummy_inputs(), os.path.join(path, filename), export_params=True,
-                          opset_version=18, verbose=verbose, input_names=model.input_names,
-                          output_names=model.output_names)
+        return load_iteration

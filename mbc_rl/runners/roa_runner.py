@@ -1,156 +1,39 @@
-"""Stage 1 ("Blind Pretrain"): rsl-rl's OnPolicyRunner training the ROA blind agent and the height-map VAE together.
+"""Stage 1 ("Blind Pretrain"): rsl-rl's OnPolicyRunner training the ROA blind agent and the height-map VAE together,
+and the loop both stages share (stage 2, MultiAgentRunner, overrides the steps that differ).
 
-Each iteration: the rollout (acting on z_priv, or on z_hist every `history_encoder_interval` iterations), the VAE
-update on that rollout's height maps, the ROA-PPO update, TensorBoard logging and a one-line console summary. Every
-save measures tau on the held-out maps and writes the checkpoint atomically (mbc_rl/checkpoint.py).
+Each iteration: `begin_iteration` (stage 1: z_priv, or z_hist every `history_encoder_interval` iterations),
+`collect_rollout` (the agents act, the env steps, the storages fill, returns), `update` (stage 1: the VAE on the
+rollout's height maps, then ROA-PPO), TensorBoard scalars and a one-line console summary. Every save measures tau
+on the held-out maps and writes the checkpoint atomically (mbc_rl/checkpoint.py).
 Under torchrun every rank runs this loop on its own envs with the networks kept identical (mbc_rl/distributed.py);
 rank 0 alone logs and writes checkpoints.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
-import statistics
 import time
 
 import torch
 from tensordict import TensorDict
 
+from mbc_rl.agent_obs import AgentActionObs
 from mbc_rl.algorithms.graphed_update import GraphedUpdate
 from mbc_rl.algorithms.roa_ppo import RoaPPO
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint
 from mbc_rl.distributed import broadcast_module, init_process_group
 from mbc_rl.modules.heightmap_vae import HeightmapVAE, HeightmapVAETrainer
+from mbc_rl.runners.logger import RoaLogger
 from rsl_rl.env import VecEnv
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils import check_nan
-from rsl_rl.utils.logger import Logger
-
-PERCEP_ACTION_KEY = "a_percep"
-BLIND_ACTION_KEY = "a_blind"
-
-
-class AgentActionObs(VecEnv):
-    """Adds the agents' action groups to the env's observations.
-
-    `a_percep` is zeros (stage 1); a stage-2 driver overwrites the key in the TensorDict before `alg.act(obs)`.
-    `a_blind` is the blind agent's previous action (zero after a reset): the critic's a_blind input. The previous
-    action, not the current mean, because a value function must depend on the state only, and the previous
-    action is part of it (action delay, smoothness rewards); in stage 2 it also tells the critic each agent's share.
-    """
-
-    def __init__(self, env: VecEnv) -> None:
-        self.env = env
-        self.num_envs = env.num_envs
-        self.num_actions = env.num_actions
-        self.device = env.device
-        self.cfg = env.cfg
-        self.a_percep = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-        self.a_blind = torch.zeros(env.num_envs, env.num_actions, device=env.device)
-
-    @property
-    def max_episode_length(self):
-        return self.env.max_episode_length
-
-    @property
-    def episode_length_buf(self) -> torch.Tensor:
-        return self.env.episode_length_buf
-
-    @episode_length_buf.setter
-    def episode_length_buf(self, value: torch.Tensor) -> None:
-        self.env.episode_length_buf = value
-
-    def __getattr__(self, name: str):
-        # Everything else (terrain, curriculum, perception switch, ...) is the wrapped env's
-        if name == "env":
-            raise AttributeError(name)
-        return getattr(self.env, name)
-
-    def get_observations(self) -> TensorDict:
-        return self._with_actions(self.env.get_observations())
-
-    def step(self, actions: torch.Tensor, a_blind: torch.Tensor | None = None):
-        """Apply `actions`; record `a_blind` (default: `actions`, the stage-1 case) as the blind agent's action."""
-        obs, rewards, dones, extras = self.env.step(actions)
-        blind = actions if a_blind is None else a_blind
-        self.a_blind = torch.where(dones.view(-1, 1).bool(), torch.zeros_like(blind), blind.to(self.device))
-        return self._with_actions(obs), rewards, dones, extras
-
-    def _with_actions(self, obs: TensorDict) -> TensorDict:
-        obs = obs.copy()  # shallow: never add keys to a TensorDict the env may keep
-        obs[PERCEP_ACTION_KEY] = self.a_percep
-        obs[BLIND_ACTION_KEY] = self.a_blind
-        return obs
-
-
-class RoaLogger(Logger):
-    """rsl-rl's logger (all TensorBoard scalars) with one console line per iteration instead of its block.
-
-    Finished episodes' returns and lengths go to a device ring of the last 100 (rsl-rl's deques hold as many),
-    read once per iteration in `log()`: rsl-rl's per-step `nonzero()` and `.cpu()` made every env step wait.
-    """
-
-    RING = 100
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self._episode_ring = torch.zeros(2, self.RING + 1, device=self.device)  # [return, length]; slot RING: spare
-        self._episodes_done = torch.zeros((), dtype=torch.long, device=self.device)
-
-    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict,
-                         intrinsic_rewards: torch.Tensor | None = None) -> None:
-        if self.writer is None or intrinsic_rewards is not None:  # RND's split buffers: rsl-rl's path
-            super().process_env_step(rewards, dones, extras, intrinsic_rewards)
-            return
-        if "episode" in extras:
-            self.ep_extras.append(extras["episode"])
-        elif "log" in extras:
-            self.ep_extras.append(extras["log"])
-        self.cur_reward_sum += rewards
-        self.cur_episode_length += 1
-        done = dones > 0
-        # finished episodes take consecutive ring slots; the others all write the spare slot
-        order = torch.cumsum(done.long(), dim=0) - 1
-        slot = torch.where(done, (self._episodes_done + order) % self.RING, self.RING)
-        self._episode_ring[0].scatter_(0, slot, self.cur_reward_sum)
-        self._episode_ring[1].scatter_(0, slot, self.cur_episode_length)
-        self._episodes_done += done.sum()
-        self.cur_reward_sum.masked_fill_(done, 0.0)
-        self.cur_episode_length.masked_fill_(done, 0.0)
-
-    def _sync_episode_buffers(self) -> None:
-        """The ring's episodes into rsl-rl's deques: one host read per iteration."""
-        count = min(int(self._episodes_done), self.RING)
-        if count == 0 or self.cfg["algorithm"].get("rnd_cfg"):
-            return
-        ring = self._episode_ring[:, :count].cpu()
-        self.rewbuffer.clear()
-        self.lenbuffer.clear()
-        self.rewbuffer.extend(ring[0].tolist())
-        self.lenbuffer.extend(ring[1].tolist())
-
-    def log(self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, loss_dict: dict,
-            learning_rate: float, action_std: torch.Tensor, rnd_weight: float | None, **kwargs) -> None:
-        self._sync_episode_buffers()
-        with contextlib.redirect_stdout(io.StringIO()):
-            super().log(it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
-                        rnd_weight, **kwargs)
-        if self.writer is None:
-            return
-        steps = self.cfg["num_steps_per_env"] * self.num_envs * self.gpu_world_size
-        reward = f"{statistics.mean(self.rewbuffer):.2f}" if self.rewbuffer else "n/a"
-        length = f"{statistics.mean(self.lenbuffer):.1f}" if self.lenbuffer else "n/a"
-        losses = " ".join(f"{k} {v:.4g}" for k, v in loss_dict.items())
-        print(f"[it {it + 1}/{total_it}] {steps / (collect_time + learn_time):.0f} steps/s | reward {reward} | "
-              f"ep len {length} | lr {learning_rate:.2e} | {losses}", flush=True)
 
 
 class RoaRunner(OnPolicyRunner):
     """OnPolicyRunner for ROA-PPO + the height-map VAE; `current_learning_iteration` counts completed iterations."""
 
     alg: RoaPPO
+    FORMAT = CHECKPOINT_FORMAT  # what save writes and load_state accepts
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
         env = env if isinstance(env, AgentActionObs) else AgentActionObs(env)
@@ -190,13 +73,47 @@ class RoaRunner(OnPolicyRunner):
         self.gpu_global_rank, self.gpu_local_rank = ranks["global_rank"], ranks["local_rank"]
         self.gpu_world_size = ranks["world_size"]
 
+    @property
+    def agents(self) -> tuple:
+        """The learning agents, each with its own storage and update (stage 1: the blind one)."""
+        return (self.alg,)
+
     def broadcast_parameters(self) -> None:
-        """Rank 0's networks on every rank before training (rsl-rl's sync): the blind agent and the VAE."""
-        self.alg.broadcast_parameters()
+        """Rank 0's networks on every rank before training: the agents and the VAE."""
+        for alg in self.agents:
+            alg.broadcast_parameters()
         broadcast_module(self.vae)
 
+    def train_mode(self) -> None:
+        for alg in self.agents:
+            alg.train_mode()
+
+    # --- the loop both stages share ---------------------------------------------------------------------------------
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        obs = self._start_learning(init_at_random_ep_len)
+        start_it = self.current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        for it in range(start_it, total_it):
+            start = time.time()
+            self.begin_iteration(it)
+            obs = self.collect_rollout(obs)
+            collect_time = time.time() - start
+            start = time.time()
+            scalars = self.rollout_scalars()  # before the update clears the storages
+            loss_dict = self.update()
+            learn_time = time.time() - start
+            self.current_learning_iteration = it + 1
+            self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
+                            learn_time=learn_time, loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
+                            action_std=self.alg.get_policy().output_std, rnd_weight=None)
+            self._log_scalars(it, {**scalars, **self.iteration_scalars()})
+            if self.current_learning_iteration % self.cfg["save_interval"] == 0:
+                self.save_checkpoint()
+        if self._saved_at != self.current_learning_iteration:
+            self.save_checkpoint()
+
     def _start_learning(self, init_at_random_ep_len: bool) -> TensorDict:
-        """What every learn() does first: random episode phases, train mode, rank-0 weights, the log writer."""
+        """Random episode phases, train mode, rank-0 weights, the log writer; the first observation."""
         if init_at_random_ep_len:
             self.env.episode_length_buf = torch.randint_like(
                 self.env.episode_length_buf, high=int(self.env.max_episode_length)
@@ -207,94 +124,107 @@ class RoaRunner(OnPolicyRunner):
         self.logger.init_logging_writer()
         return self.env.get_observations().to(self.device)
 
-    def train_mode(self) -> None:
-        self.alg.train_mode()
+    def begin_iteration(self, it: int) -> None:
+        self.alg.begin_iteration(it)  # the rollout latent (z_priv / z_hist) and the ROA coefficient
 
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        obs = self._start_learning(init_at_random_ep_len)
-        start_it = self.current_learning_iteration
-        total_it = start_it + num_learning_iterations
-        for it in range(start_it, total_it):
-            start = time.time()
-            self.alg.begin_iteration(it)
-            with torch.inference_mode():
-                for _ in range(self.cfg["num_steps_per_env"]):
-                    actions = self.alg.act(obs)
-                    obs, rewards, dones, extras = self.env.step(actions.to(self.env.device))
-                    if self.cfg.get("check_for_nan", True):
-                        check_nan(obs, rewards, dones)
-                    obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
-                    self.alg.process_env_step(obs, rewards, dones, extras)
-                    self.logger.process_env_step(rewards, dones, extras)
-                collect_time = time.time() - start
-                start = time.time()
-                self.alg.compute_returns(obs)
-            # The VAE reads the rollout's maps before the PPO update recycles the storage
-            loss_dict = self.vae_trainer.update(self.alg.storage.observations[self.heightmap_key])
-            loss_dict.update(self.alg.update())
-            learn_time = time.time() - start
-            self.current_learning_iteration = it + 1
-            self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
-                            learn_time=learn_time, loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
-                            action_std=self.alg.get_policy().output_std, rnd_weight=None)
-            self._log_scalars(it, {"ROA/reg_coef": self.alg.roa_reg_coef,
-                                   "ROA/history_iteration": float(self.alg.history_iteration)})
-            if self.current_learning_iteration % self.cfg["save_interval"] == 0:
-                self.save_checkpoint()
-        if self._saved_at != self.current_learning_iteration:
-            self.save_checkpoint()
+    def act(self, obs: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The action the env applies, and the agents' actions the env wrapper records (stage 1: the applied one)."""
+        return self.alg.act(obs), {}
 
-    def save_checkpoint(self) -> str | None:
-        """Measure tau on the held-out maps, log it, save model_<completed iterations>.pt (needs a log_dir and rank 0).
-        Every rank calls it at the same iterations: tau is a collective over the ranks' held-out maps."""
-        self.vae_trainer.compute_tau()
-        self._saved_at = self.current_learning_iteration  # on every rank, so none measures tau again at the end
-        stats = self.vae_trainer.tau_stats
-        if stats:
-            self._log_scalars(self.current_learning_iteration - 1, {
-                "VAE/tau": stats["tau"], "VAE/tau_paper": self.vae_trainer.tau_paper,
-                "VAE/holdout_error_mean": stats["holdout_mean"], "VAE/holdout_error_p99": stats["holdout_p99"],
-            })
-        if self.logger.writer is None:
-            return None
-        path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
-        self.save(path)
-        return path
+    def collect_rollout(self, obs: TensorDict) -> TensorDict:
+        """num_steps_per_env steps into every agent's storage, then their returns; returns the last observation."""
+        with torch.inference_mode():
+            for _ in range(self.cfg["num_steps_per_env"]):
+                actions, agent_actions = self.act(obs)
+                obs, rewards, dones, extras = self.env.step(actions.to(self.env.device), **agent_actions)
+                if self.cfg.get("check_for_nan", True):
+                    check_nan(obs, rewards, dones)
+                obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+                for alg in self.agents:  # cooperative: one reward for all agents
+                    alg.process_env_step(obs, rewards, dones, extras)
+                self.logger.process_env_step(rewards, dones, extras)
+            for alg in self.agents:
+                alg.compute_returns(obs)
+        return obs
+
+    def update(self) -> dict[str, float]:
+        # The VAE reads the rollout's maps before the PPO update recycles the storage
+        loss_dict = self.vae_trainer.update(self.alg.storage.observations[self.heightmap_key])
+        loss_dict.update(self.alg.update())
+        return loss_dict
+
+    def rollout_scalars(self) -> dict[str, float]:
+        """Scalars read from the filled storages (stage 1: none)."""
+        return {}
+
+    def iteration_scalars(self) -> dict[str, float]:
+        return {"ROA/reg_coef": self.alg.roa_reg_coef, "ROA/history_iteration": float(self.alg.history_iteration)}
 
     def _log_scalars(self, it: int, scalars: dict[str, float]) -> None:
         if self.logger.writer is not None:
             for key, value in scalars.items():
                 self.logger.writer.add_scalar(key, value, it)
 
+    # --- checkpoints ------------------------------------------------------------------------------------------------
+    def save_checkpoint(self) -> str | None:
+        """model_<completed iterations>.pt in the log dir (needs a writer: rank 0). Every rank calls it at the same
+        iterations: tau is a collective over the ranks' held-out maps."""
+        self.measure_tau()
+        self._saved_at = self.current_learning_iteration  # on every rank, so none saves again at the end
+        if self.logger.writer is None:
+            return None
+        path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
+        self.save(path)
+        return path
+
+    def measure_tau(self) -> None:
+        """tau = the largest held-out reconstruction error now, logged beside the paper's."""
+        self.vae_trainer.compute_tau()
+        stats = self.vae_trainer.tau_stats
+        if stats:
+            self._log_scalars(self.current_learning_iteration - 1, {
+                "VAE/tau": stats["tau"], "VAE/tau_paper": self.vae_trainer.tau_paper,
+                "VAE/holdout_error_mean": stats["holdout_mean"], "VAE/holdout_error_p99": stats["holdout_p99"],
+            })
+
+    def checkpoint_state(self) -> dict:
+        """The stage's own checkpoint keys: rsl-rl PPO's and ROA-PPO's, the VAE, its optimizer and tau."""
+        return {**self.alg.save(), **self.vae_trainer.state_dict()}
+
     def save(self, path: str, infos: dict | None = None) -> None:
-        saved = self.alg.save()
-        saved.update(self.vae_trainer.state_dict())
-        saved.update(format=CHECKPOINT_FORMAT, iter=self.current_learning_iteration, infos=infos, train_cfg=self.cfg,
-                     obs_shapes=self.obs_shapes, num_actions=self.env.num_actions, **self.curriculum_state())
+        saved = {**self.checkpoint_state(), "format": self.FORMAT, "iter": self.current_learning_iteration,
+                 "infos": infos, "train_cfg": self.cfg, "obs_shapes": self.obs_shapes,
+                 "num_actions": self.env.num_actions, **self.curriculum_state()}
         atomic_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
     def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
              map_location: str | None = None) -> dict | None:
-        """Restore models, optimizers (PPO, history encoder, estimator, VAE), tau and the iteration count.
-
-        `load_cfg` is rsl-rl's (actor, critic, optimizer, iteration) plus `vae`; None loads everything.
-        """
+        """Restore models, optimizers, the VAE, tau and the iteration count. `load_cfg` is rsl-rl's (actor, critic,
+        optimizer, iteration) plus `vae`; None loads everything (a resume)."""
         return self.load_state(load_checkpoint(path, map_location=map_location or self.device), str(path), load_cfg,
                                strict)
 
     def load_state(self, loaded: dict, source: str, load_cfg: dict | None = None,
                    strict: bool = True) -> dict | None:
-        """`load` from a checkpoint dict already read (train.py reads --init-weights once, to check its stage)."""
-        if loaded.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{source} is not a {CHECKPOINT_FORMAT} checkpoint (format {loaded.get('format')!r})")
-        if self.alg.load(loaded, load_cfg, strict):
+        """`load` from a checkpoint dict already read (train.py reads it once, to check its stage or architecture)."""
+        if loaded.get("format") != self.FORMAT:
+            raise ValueError(self.format_error(source, loaded.get("format")))
+        if self.restore_state(loaded, source, load_cfg, strict):
             self.current_learning_iteration = loaded["iter"]
-        if load_cfg is None or load_cfg.get("vae"):
-            self.vae_trainer.load_state_dict(loaded, load_optimizer=load_cfg is None or bool(load_cfg.get("optimizer")))
         if load_cfg is None:  # a resume, not a warm start from weights
             self.restore_curriculum(loaded)
         return loaded["infos"]
+
+    def format_error(self, source: str, fmt) -> str:
+        return f"{source} is not a {self.FORMAT} checkpoint (format {fmt!r})"
+
+    def restore_state(self, loaded: dict, source: str, load_cfg: dict | None, strict: bool) -> bool:
+        """The agents and the VAE from `checkpoint_state`'s keys; True where the saved iteration count applies."""
+        load_iteration = self.alg.load(loaded, load_cfg, strict)
+        if load_cfg is None or load_cfg.get("vae"):
+            self.vae_trainer.load_state_dict(loaded, load_optimizer=load_cfg is None or bool(load_cfg.get("optimizer")))
+        return load_iteration
 
     # --- terrain curriculum across resumes -------------------------------------------------------------------------
     def curriculum_state(self) -> dict:
@@ -315,7 +245,9 @@ class RoaRunner(OnPolicyRunner):
         levels = levels.to(curriculum.levels.device, curriculum.levels.dtype)
         curriculum.levels = levels.clamp(0, curriculum.num_rows - 1)
 
+    # --- deploy: one home, mbc_rl/controller.py (export: mbc_rl/export.py) ----------------------------------------
     def get_inference_policy(self, device: str | None = None):
-        """The deploy path (history encoder + estimator) as a callable on observation TensorDicts."""
-        self.alg.eval_mode()
-        return self.alg.get_policy().to(device).deploy_forward
+        raise NotImplementedError("deploy from a checkpoint: mbc_rl.controller.load_controller(path); "
+                                  "export: python -m mbc_rl.export --checkpoint PATH --out DIR")
+
+    export_policy_to_jit = export_policy_to_onnx = get_inference_policy

@@ -1,0 +1,44 @@
+"""The base of the stateless export modules (TorchScript / ONNX, mbc_rl/export.py): named tensor inputs, mean
+actions out, rsl-rl's exporter interface (`reset`, `get_dummy_inputs`, `input_names`, `output_names`)."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn as nn
+
+
+class DeployPolicy(nn.Module):
+    """Subclasses set INPUTS / OUTPUTS and `input_dims` (one width per input) and write `forward`."""
+
+    is_recurrent: bool = False
+    INPUTS: tuple[str, ...] = ()
+    OUTPUTS: tuple[str, ...] = ("actions",)
+    __jit_unused_properties__ = ["input_names", "output_names"]  # host-side metadata, not part of the graph
+
+    def __init__(self, input_dims: list[int]) -> None:
+        super().__init__()
+        self.input_dims = list(input_dims)
+
+    def copy_actor_head(self, actor: nn.Module) -> None:
+        """The actor's normalizer, MLP and mean-action output, copied: later training leaves an export unchanged."""
+        self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
+        self.mlp = copy.deepcopy(actor.mlp)
+        self.deterministic_output = actor.distribution.as_deterministic_output_module() if actor.distribution \
+            is not None else nn.Identity()
+
+    @torch.jit.export
+    def reset(self) -> None:
+        """Stateless: nothing to reset (kept for rsl-rl's exporter interface)."""
+
+    def get_dummy_inputs(self) -> tuple[torch.Tensor, ...]:
+        return tuple(torch.zeros(1, dim) for dim in self.input_dims)
+
+    @property
+    def input_names(self) -> list[str]:
+        return list(self.INPUTS)
+
+    @property
+    def output_names(self) -> list[str]:
+        return list(self.OUTPUTS)
