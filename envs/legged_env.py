@@ -205,9 +205,14 @@ class LeggedEnv(VecEnv):
     # --- per-step logic -----------------------------------------------------------------------
     def _update_commands(self) -> None:
         self._resample_commands((self.episode_length_buf % self._resample_every) == 0)
+        self._heading_yaw_command(self.yaw)
+
+    def _heading_yaw_command(self, yaw: torch.Tensor, mask: torch.Tensor | None = None) -> None:
+        """The yaw-rate command from the heading error (legged_gym's heading controller), where `mask` is set."""
         if self.cfg.commands.heading_command:
-            err = wrap_to_pi(self.heading_target - self.yaw)
-            self.commands[:, 2] = torch.clamp(self.cfg.commands.heading_stiffness * err, -1.0, 1.0)
+            err = wrap_to_pi(self.heading_target - yaw)
+            rate = torch.clamp(self.cfg.commands.heading_stiffness * err, -1.0, 1.0)
+            self.commands[:, 2] = rate if mask is None else torch.where(mask, rate, self.commands[:, 2])
 
     def _resample_commands(self, mask: torch.Tensor) -> None:
         """New commands where `mask` [N] is set (drawn for all envs, kept where due: no host read)."""
@@ -323,10 +328,12 @@ class LeggedEnv(VecEnv):
         yaw_lo, yaw_hi = self.cfg.init_state.yaw_range
         joints = self.default_joint_pos * (lo + (hi - lo) * rand(n, self.num_actions))
         joints = torch.max(torch.min(joints, self.soft_joint_limits[:, 1]), self.soft_joint_limits[:, 0])
+        xy = self.origins[:, :2] + (2.0 * rand(n, 2) - 1.0) * spread
+        yaw = yaw_lo + (yaw_hi - yaw_lo) * rand(n)
         spawn = torch.cat([
-            self.origins[:, :2] + (2.0 * rand(n, 2) - 1.0) * spread,
+            xy,
             self.origins[:, 2:3] + self.cfg.init_state.base_height,
-            yaw_quat(yaw_lo + (yaw_hi - yaw_lo) * rand(n)),
+            yaw_quat(yaw),
             joints,
         ], dim=1)
         sim = self.sim
@@ -341,6 +348,9 @@ class LeggedEnv(VecEnv):
         self.last_contacts.masked_fill_(m1, False)
         self.episode_length_buf.masked_fill_(mask, 0)  # history is refilled from the first frame
         self._resample_commands(mask)
+        # the first observation (it fills all the history frames) carries the heading controller's yaw rate, as every
+        # later one does, not the random draw that _resample_commands makes for the free yaw-rate mode
+        self._heading_yaw_command(yaw, mask)
         self.heightmap_sensor.reset_masked(mask)
         self.perception.reset_masked(mask)
 

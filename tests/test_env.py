@@ -300,3 +300,19 @@ def test_the_heading_frame_measures_progress_along_the_heading_target():
     assert env._reward_state().lin_vel_heading_xy is not None and flat_env(1)._reward_state().lin_vel_heading_xy is None
     with pytest.raises(ValueError, match="heading_command"):
         flat_env(1, **{"rewards.tracking_frame": "heading", "commands.heading_command": False})
+
+
+def test_a_reset_robots_first_observation_carries_the_heading_controllers_yaw_rate():
+    """The first frame fills all history frames: it must not carry the random yaw-rate draw the controller replaces."""
+    from envs.rotations import wrap_to_pi
+
+    env = flat_env(6, **{"obs.noise.enabled": False})
+    env.step(torch.zeros(6, 12))
+    env.reset_idx(torch.tensor([1, 4]))
+    yaw = roll_pitch_yaw(env.sim.qpos[:, 3:7])[2]
+    expected = torch.clamp(env.cfg.commands.heading_stiffness * wrap_to_pi(env.heading_target - yaw), -1.0, 1.0)
+    torch.testing.assert_close(env.commands[:, 2], expected)
+    obs = env.reset()
+    yaw = roll_pitch_yaw(env.sim.qpos[:, 3:7])[2]
+    expected = torch.clamp(env.cfg.commands.heading_stiffness * wrap_to_pi(env.heading_target - yaw), -1.0, 1.0)
+    torch.testing.assert_close(obs["proprio"][:, 8], expected * env.cfg.obs.scales.command_yaw)
