@@ -299,6 +299,8 @@ class LeggedEnv(VecEnv):
             if report:
                 warnings.warn(report, RuntimeWarning, stacklevel=3)
                 self.extras["log"]["/Faults/overflow"] = torch.ones((), device=self.device)
+                for name, share in self.sim.last_overflow_worlds.items():  # how often, not only whether
+                    self.extras["log"][f"/Faults/overflow_{name.lower()}_share"] = torch.tensor(share, device=self.device)
 
     # --- resets -------------------------------------------------------------------------------
     def reset_idx(self, env_ids: torch.Tensor) -> None:

@@ -101,6 +101,7 @@ class Simulator:
         self.qfrc_applied, self.time = view(self.data.qfrc_applied), view(self.data.time)
         self.qpos0 = torch.as_tensor(mjm.qpos0, dtype=torch.float32, device=self.torch_device)
         self.overflow = view(self.data.overflow)
+        self.last_overflow_worlds: dict[str, float] = {}  # overflow name -> share of worlds at the last report
         self.body_mass, self.body_ipos = view(self.model.body_mass), view(self.model.body_ipos)
         self.geom_friction = view(self.model.geom_friction)
         self.target_prev, self.target_new = view(self._target_prev), view(self._target_new)
@@ -185,15 +186,22 @@ class Simulator:
     # --- faults -------------------------------------------------------------------------------
     def overflow_report(self) -> str | None:
         """A message naming the buffer and config field to raise when any world overflowed (host sync)."""
-        bits = 0
-        for value in torch.unique(self.overflow).tolist():  # few distinct values: one small host read
+        values, counts = torch.unique(self.overflow, return_counts=True)  # few distinct values: one small host read
+        bits, worlds = 0, {}
+        for value, count in zip(values.tolist(), counts.tolist()):
             bits |= int(value)
+            for flag in OVERFLOW_FIXES:
+                if int(value) & int(flag):
+                    worlds[flag] = worlds.get(flag, 0) + count
         if bits == 0:
             return None
         self.overflow.zero_()
+        n = self.overflow.shape[0]
+        self.last_overflow_worlds = {flag.name: count / n for flag, count in worlds.items()}  # share since the last read
         names = []
         for flag, fix in OVERFLOW_FIXES.items():
             if bits & int(flag):
-                names.append(f"{flag.name} (fix: {fix}; now sim.nconmax={self.cfg.nconmax}, sim.njmax={self.cfg.njmax})")
+                names.append(f"{flag.name} in {worlds[flag]} of {n} worlds since the last check (fix: {fix}; now "
+                             f"sim.nconmax={self.cfg.nconmax}, sim.njmax={self.cfg.njmax})")
         return "MuJoCo-Warp buffer overflow: " + "; ".join(names) if names else None
 

@@ -176,9 +176,14 @@ def test_a_faulted_world_pays_no_foot_speed_for_its_jump_to_the_defaults():
 
 def test_overflow_is_reported_with_the_field_to_raise():
     env = flat_env(4, **{"sim.nconmax": 1, "sim.fault_check_interval": 1})
-    with pytest.warns(RuntimeWarning, match="sim.nconmax"):
+    with pytest.warns(RuntimeWarning, match=r"of 4 worlds since the last check \(fix: sim.nconmax"):
         for _ in range(30):  # the robots land on their feet after ~10 steps
-            env.step(torch.zeros(4, 12))
+            _, _, _, extras = env.step(torch.zeros(4, 12))
+            shares = {k: v.item() for k, v in extras["log"].items() if k.startswith("/Faults/overflow_")}
+            if shares:
+                assert all(0.0 < v <= 1.0 for v in shares.values())
+                break
+    assert shares, "no overflow share was logged"
 
 
 def test_same_seed_same_rollout():
