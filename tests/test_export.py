@@ -86,6 +86,15 @@ def test_random_init_exports_match_eager_with_a_dynamic_batch(tmp_path):
     assert meta["inputs"]["heightmap"]["shape"] == ["N", 247] and meta["action_scale"] == 0.25
     assert meta["joint_order"][0] == "FL_hip_joint" and meta["policy_dt_s"] == pytest.approx(0.02)
     assert not list(tmp_path.glob("*.data"))  # ONNX weights inside the one file
+    # version 2: what a robot-side runner (mbc_rl.sim2sim) needs beyond the network, checked by read_metadata
+    assert export.read_metadata(tmp_path) == meta and meta["version"] == export.METADATA_VERSION == 2
+    assert meta["sim"]["physics_dt_s"] == 0.005 and meta["sim"]["decimation"] == 4
+    assert meta["action_delay"]["range_s"] == [0.0, 0.02] and meta["observation_clip"] == 100.0
+    assert "clip(actions" in meta["outputs"]["actions"]["meaning"] and "kp * (q_target - q)" in meta["pd"]["law"]
+    assert [t["name"] for t in meta["proprio_terms"]][1] == "projected_gravity"
+    assert "unit vector" in meta["proprio_terms"][1]["source"] and "qpos[2]" in meta["heightmap"]["base_z"]
+    assert meta["command"]["heading_controller"]["stiffness"] == 0.5
+    assert meta["heightmap"]["nx"] * meta["heightmap"]["ny"] == 247
 
 
 def test_stage2_checkpoint_exports_match_the_eager_controller_over_steps(checkpoints, tmp_path):
