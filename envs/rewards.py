@@ -159,6 +159,10 @@ class RewardManager:
     def compute(self, s: RewardState) -> torch.Tensor:
         terms = self.terms(s)
         self._sums += terms
+        return self.total(terms)
+
+    def total(self, terms: torch.Tensor) -> torch.Tensor:
+        """[N] the step's reward from `terms` [N, K]: their sum, clipped if `only_positive_rewards`."""
         total = terms.sum(dim=1)
         if self.cfg.only_positive_rewards:
             # legged_gym: the clip keeps every living step's reward >= 0, so ending an episode can never pay; the

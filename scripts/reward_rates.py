@@ -5,7 +5,9 @@ env's own reward settings and by each --variant (reward overrides), and each sam
 stalled (forward speed under 0.1 m/s) or moving, up to the step where training would have ended the robot's
 episode (tilt past 1.3 rad or a base contact: the play env itself never ends one, so a fallen robot would pay the
 collision term for ever). `moving - stalled` is what the reward pays a robot for walking on instead of standing at a
-riser (DESIGN.md, "Foot lift"); the -5 of each fall is not in the rates, `ended` counts the falls.
+riser (DESIGN.md, "Foot lift"). `total` is the reward as training pays it (clipped at 0 per step under
+`only_positive_rewards`), `terms` are unclipped; a fall's price is not in the rates: `fall_cost` is what one costs
+(termination weight x dt) and `ended` counts them.
 
     python scripts/reward_rates.py --terrain stairs --variant rewards.tracking_sigma=0.125 \\
         --variant rewards.scales.action_rate=-0.03
@@ -49,6 +51,7 @@ def reward_rates(env, controller, steps: int, variants: list[str], settle_steps:
     managers = {"env": env.rewards, **{v: variant_rewards(env, v) for v in variants}}
     sums = {v: {k: torch.zeros(len(m.scales), device=env.device) for k in ("stalled", "moving")}
             for v, m in managers.items()}
+    totals = {v: {k: torch.zeros((), device=env.device) for k in ("stalled", "moving")} for v in managers}
     counts = {"stalled": torch.zeros((), device=env.device), "moving": torch.zeros((), device=env.device)}
     ended = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
     rule, step = TerminationCfg(), {"t": 0}  # training's failure rule
@@ -62,8 +65,10 @@ def reward_rates(env, controller, steps: int, variants: list[str], settle_steps:
             masks = {"stalled": stalled.float(), "moving": (~stalled & ~ended).float()}
             for v, m in managers.items():
                 terms = m.terms(s)
+                living = m.total(terms * (~s.terminated).float()[:, None])  # the fall's price is apart: fall_cost
                 for k, w in masks.items():
                     sums[v][k] += (terms * w[:, None]).sum(dim=0)
+                    totals[v][k] += (living * w).sum()
             for k, w in masks.items():
                 counts[k] += w.sum()
         return own_compute(s)
@@ -79,9 +84,12 @@ def reward_rates(env, controller, steps: int, variants: list[str], settle_steps:
         rates = {}
         for k in ("stalled", "moving"):
             per_s = sums[v][k] / (counts[k].clamp(min=1.0) * env.dt)
-            rates[k] = {"total": round(per_s.sum().item(), 4),
+            total = totals[v][k] / (counts[k].clamp(min=1.0) * env.dt)
+            rates[k] = {"total": round(total.item(), 4),
                         "terms": {n: round(per_s[i].item(), 4) for i, n in enumerate(m.scales)}}
         rates["moving_minus_stalled"] = round(rates["moving"]["total"] - rates["stalled"]["total"], 4)
+        rates["fall_cost"] = round(m.scales.get("termination", 0.0), 4)
+        rates["only_positive_rewards"] = m.cfg.only_positive_rewards
         out["variants"][v] = rates
     return out
 

@@ -189,13 +189,14 @@ def test_feet_clearance_charges_a_foot_that_travels_below_the_swing_height():
 
 def test_only_positive_rewards_clips_the_living_reward_and_still_charges_the_fall():
     """legged_gym's clip: a stalled robot's negative step becomes 0, so a fall (charged after the clip) never pays."""
-    cfg = RewardCfg(only_positive_rewards=True)
+    cfg = RewardCfg()  # the default
+    assert cfg.only_positive_rewards
     mgr = R.RewardManager(cfg, dt=0.02, num_envs=2, device=torch.device("cpu"))
     head = torch.tensor([[0.0, 0.0, 5.0], [0.0, 0.0, 5.0]])  # both press their heads on a riser: collision -20
     s = make_state(head_force=head, terminated=torch.tensor([True, False]))
     total = mgr.compute(s)
     assert total[1].item() == 0.0  # the living step is clipped at 0 ...
     assert total[0].item() == pytest.approx(cfg.scales.termination * 0.02)  # ... the falling one pays the fall
-    unclipped = R.RewardManager(RewardCfg(), dt=0.02, num_envs=2, device=torch.device("cpu")).compute(s)
+    unclipped = R.RewardManager(RewardCfg(only_positive_rewards=False), dt=0.02, num_envs=2, device=torch.device("cpu")).compute(s)
     # without the clip, one more step pressing on costs more than the whole fall: ending the episode pays
     assert unclipped[1].item() < cfg.scales.termination * 0.02
