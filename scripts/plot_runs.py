@@ -6,6 +6,7 @@ of the last tenth of the run), to read a run's progress without the plots."""
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 
 import matplotlib
@@ -70,7 +71,16 @@ def main() -> None:
     p.add_argument("--levels", action="store_true", help="per-type curriculum levels instead of the curves")
     p.add_argument("--summary", action="store_true", help="print JSON of the last values instead of plotting")
     p.add_argument("--out", help="PNG (required unless --summary)")
+    p.add_argument("--best", metavar="TAG", help="print the run with the highest last-tenth mean of TAG, e.g. "
+                   "/Curriculum/level_stairs_up (a device call goes on with the winner of an A/B)")
     args = p.parse_args()
+    if args.best:
+        means = {run: summary(run).get(args.best, {}).get("last_tenth_mean") for run in args.runs}
+        scored = {run: m for run, m in means.items() if m is not None}
+        if not scored:
+            raise SystemExit(f"no run logged {args.best} (runs: {', '.join(args.runs)})")
+        print(f"{max(scored, key=scored.get)}", flush=True)
+        return print(json.dumps(scored), file=sys.stderr)
     if args.summary:
         runs = [f"{json.dumps(run)}: {{\n" + ",\n".join(f"  {json.dumps(tag)}: {json.dumps(v)}" for tag, v in
                                                  summary(run).items()) + "\n}" for run in args.runs]

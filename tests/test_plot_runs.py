@@ -26,3 +26,22 @@ def test_summary_reads_first_last_and_the_last_tenth(tmp_path):
     assert set(run) == {"/Curriculum/level_stairs_up", "Train/mean_reward"}
     assert run["/Curriculum/level_stairs_up"] == {"first": [0, 0.0], "last": [19, 19.0], "last_tenth_mean": 18.5}
     assert run["Train/mean_reward"]["last"] == [19, -9.0]
+
+
+def test_best_names_the_run_with_the_highest_last_tenth(tmp_path):
+    runs = []
+    for name, top in (("a", 3.0), ("b", 5.0), ("c", 4.0)):
+        writer = SummaryWriter(log_dir=str(tmp_path / name))
+        for step in range(10):
+            writer.add_scalar("/Curriculum/level_stairs_up", top * step / 9, step)
+        writer.close()
+        runs.append(str(tmp_path / name))
+    empty = tmp_path / "d"
+    SummaryWriter(log_dir=str(empty)).close()  # a run cut before its first log is passed over, not an error
+    result = subprocess.run([sys.executable, "scripts/plot_runs.py", "--best", "/Curriculum/level_stairs_up", *runs,
+                             str(empty)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip() == runs[1]
+    missing = subprocess.run([sys.executable, "scripts/plot_runs.py", "--best", "/no/such/tag", *runs], cwd=REPO,
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode != 0 and "no run logged /no/such/tag" in missing.stderr
