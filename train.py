@@ -24,12 +24,21 @@ import json
 import os
 import random
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from configs.overrides import apply_overrides, parse_set_args
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, load_checkpoint, new_run_dir, resolve_checkpoint
+from mbc_rl.runners.multi_agent_runner import (
+    MultiAgentRunner,
+    adopt_architecture,
+    needs_stage1,
+    resolve_stage1_checkpoint,
+)
+from mbc_rl.runners.roa_runner import RoaRunner
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -116,129 +125,103 @@ def write_json(path: Path, obj) -> None:
 
 def load_init_weights(path: str, expected_format: str, stage: int, fix: str, device: str) -> dict:
     """The --init-weights file (read once, onto the runner's device), or a clear error when it is another stage's."""
-    from mbc_rl.checkpoint import load_checkpoint
-
     init = load_checkpoint(path, map_location=device)
     if init.get("format") != expected_format:
         raise SystemExit(f"[train] {path} is not a stage-{stage} file (format {init.get('format')!r}): {fix}")
     return init
 
 
-def run_stage1(args: argparse.Namespace, cfg) -> Path:
-    """Stage 1: the ROA blind agent and the height-map VAE on the stage-1 terrains (RoaRunner)."""
-    import envs
-    from mbc_rl.checkpoint import CHECKPOINT_FORMAT, new_run_dir, resolve_checkpoint
-    from mbc_rl.distributed import from_rank0, global_rank
-    from mbc_rl.runners.roa_runner import RoaRunner
+# --- what differs between the stages: the runner, the file format and where a new run starts --------------------------
+def start_stage1(args: argparse.Namespace, cfg, train_dict: dict, loaded: dict | None) -> dict:
+    """Stage 1 starts from scratch (or the file read): no runner arguments."""
+    return {}
 
-    init = None
+
+def start_stage2(args: argparse.Namespace, cfg, train_dict: dict, loaded: dict | None) -> dict:
+    """A file read (resume, --init-weights) gives the networks' shapes; a new run starts from a stage-1 checkpoint,
+    found before the env is built, so a missing one fails fast."""
+    if loaded is not None:
+        adopt_architecture(train_dict, loaded)
+        return {}
+    if not needs_stage1(train_dict):
+        return {}
+    try:
+        return {"stage1_checkpoint": resolve_stage1_checkpoint(args.log_dir, cfg.stage1_experiment_name,
+                                                               args.stage1_checkpoint)}
+    except (FileNotFoundError, ValueError) as error:
+        raise SystemExit(f"[train] {error}") from None
+
+
+@dataclass(frozen=True)
+class Stage:
+    runner: type
+    format: str  # of its checkpoints and --init-weights files
+    other_file_fix: str  # the hint when --init-weights names the other stage's file
+    start: Callable[..., dict]  # (args, cfg, train_dict, loaded) -> extra runner arguments
+    note: Callable[[object], str]  # the console's note on what the runner starts from
+    summary: Callable[[object], str]  # the console's note at the end
+
+
+STAGES: dict[int, Stage] = {
+    1: Stage(RoaRunner, CHECKPOINT_FORMAT, "a stage-2 file goes on with --stage 2 --init-weights PATH", start_stage1,
+             note=lambda runner: "",
+             summary=lambda runner: f"; tau {runner.vae_trainer.tau} (paper {runner.vae_trainer.tau_paper})"),
+    2: Stage(MultiAgentRunner, MULTI_AGENT_FORMAT,
+             "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead", start_stage2,
+             note=lambda r: f", blind agent from {r.stage1_info.get('checkpoint') or r.cfg['blind_init']}, gate "
+                            f"{r.gate.mode} tau {r.gate.tau}",
+             summary=lambda runner: ""),
+}
+# weights (e.g. the shipped fp16 files) without optimizer states; the iteration count, and with it the ROA ramp and
+# the history-encoder cadence, carries on from the file's; the curriculum starts afresh
+INIT_WEIGHTS = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
+
+
+def run(args: argparse.Namespace, cfg) -> Path:
+    """One stage's run: stage 1, the ROA blind agent and the height-map VAE (RoaRunner); stage 2, the stage-1 blind
+    agent and a new perceptive agent (MultiAgentRunner). The stage's terrains and sensors: the task's env config."""
+    import envs
+    from mbc_rl.distributed import from_rank0, global_rank
+
+    stage = STAGES[args.stage]
+    loaded = None
     if args.init_weights:  # the wrong stage's file fails before the env is built
-        init = load_init_weights(args.init_weights, CHECKPOINT_FORMAT, 1,
-                                 "a stage-2 file goes on with --stage 2 --init-weights PATH", args.device)
-
+        loaded = load_init_weights(args.init_weights, stage.format, args.stage, stage.other_file_fix, args.device)
     cfg.seed = cfg.seed if args.seed is None else args.seed
     rank = global_rank()
     seed_everything(cfg.seed + rank)  # each rank its own envs and samples; the networks come from rank 0
     num_envs = args.num_envs or cfg.runner.num_envs
-    experiment = cfg.runner.experiment_name
+    train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
     checkpoint = None
-    if args.resume:
-        checkpoint = resolve_checkpoint(args.log_dir, experiment, args.checkpoint, run_name=args.run_name or None)
-        log_dir = checkpoint.parent
-    else:
-        log_dir = new_run_dir(args.log_dir, experiment, args.run_name)
-    checkpoint, log_dir = from_rank0((checkpoint, log_dir))  # rank 0's timestamp names the one run directory
-    env_overrides = {"seed": cfg.seed + rank, **parse_set_args(args.env_set)}
-    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=1, **env_overrides)
-    train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
-    runner = RoaRunner(env, train_dict, log_dir=str(log_dir), device=args.device)
-    runner.add_git_repo_to_log(__file__)
-    if checkpoint is not None:
-        runner.load(str(checkpoint))
-        say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
-    elif init is not None:
-        # weights (e.g. the shipped fp16 file) without optimizer states; the iteration count, and with it the ROA
-        # ramp and the history-encoder cadence, carries on from the file's
-        weights = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
-        runner.load_state(init, args.init_weights, load_cfg=weights)
-        say(f"[train] networks from {args.init_weights} (iteration {runner.current_learning_iteration}), fresh optimizers")
-    tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
-    write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
-    write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
-               else env.cfg)
-    say(f"[train] stage 1, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}, logs in {log_dir}")
-    runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
-    say(f"[train] done at iteration {runner.current_learning_iteration}; tau {runner.vae_trainer.tau} "
-        f"(paper {runner.vae_trainer.tau_paper})")
-    return log_dir
-
-
-def run_stage2(args: argparse.Namespace, cfg) -> Path:
-    """Stage 2: the stage-1 blind agent and a new perceptive agent on the stage-2 terrains (MultiAgentRunner)."""
-    import envs
-    from mbc_rl.checkpoint import load_checkpoint, new_run_dir, resolve_checkpoint
-    from mbc_rl.distributed import from_rank0, global_rank
-    from mbc_rl.runners.multi_agent_runner import (
-        MultiAgentRunner,
-        adopt_architecture,
-        needs_stage1,
-        resolve_stage1_checkpoint,
-    )
-    from mbc_rl.modules.mbc_policy import MULTI_AGENT_FORMAT
-
-    cfg.seed = cfg.seed if args.seed is None else args.seed
-    rank = global_rank()
-    seed_everything(cfg.seed + rank)  # each rank its own envs and samples; the networks come from rank 0
-    num_envs = args.num_envs or cfg.runner.num_envs
-    train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
-    checkpoint = stage1 = loaded = None
     if args.resume:
         checkpoint = resolve_checkpoint(args.log_dir, cfg.runner.experiment_name, args.checkpoint,
                                         run_name=args.run_name or None)
         loaded = load_checkpoint(checkpoint, map_location=args.device)  # read once: its architecture, then its state
-        adopt_architecture(train_dict, loaded)
         log_dir = checkpoint.parent
-    elif args.init_weights:  # both agents, their critics, the VAE and tau from a stage-2 file (e.g. the shipped one)
-        loaded = load_init_weights(args.init_weights, MULTI_AGENT_FORMAT, 2,
-                                   "stage 2 starts from a stage-1 file with --stage1-checkpoint PATH instead", args.device)
-        adopt_architecture(train_dict, loaded)
-        log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
     else:
-        if needs_stage1(train_dict):  # found before the env is built, so a missing one fails fast
-            try:
-                stage1 = resolve_stage1_checkpoint(args.log_dir, cfg.stage1_experiment_name, args.stage1_checkpoint)
-            except (FileNotFoundError, ValueError) as error:
-                raise SystemExit(f"[train] {error}") from None
         log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
-    checkpoint, stage1, log_dir = from_rank0((checkpoint, stage1, log_dir))  # one run directory: rank 0's
-    # "with the height-map noise on" (table "Heightmap Domain Randomizations"); --set may still turn it off
-    env_overrides = {"seed": cfg.seed + rank, "heightmap_noise.enabled": True, **parse_set_args(args.env_set)}
-    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=2, **env_overrides)
-    runner = MultiAgentRunner(env, train_dict, log_dir=str(log_dir), device=args.device, stage1_checkpoint=stage1)
+    runner_args = stage.start(args, cfg, train_dict, loaded)
+    checkpoint, runner_args, log_dir = from_rank0((checkpoint, runner_args, log_dir))  # one run directory: rank 0's
+    env_overrides = {"seed": cfg.seed + rank, **parse_set_args(args.env_set)}
+    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=args.stage, **env_overrides)
+    runner = stage.runner(env, train_dict, log_dir=str(log_dir), device=args.device, **runner_args)
     runner.add_git_repo_to_log(__file__)
     if checkpoint is not None:
         runner.load_state(loaded, str(checkpoint))
         say(f"[train] resumed {checkpoint} at iteration {runner.current_learning_iteration}")
     elif args.init_weights:
-        # as in stage 1: the iteration count carries on (history-encoder cadence); the curriculum starts afresh
-        runner.load_state(loaded, args.init_weights,
-                          load_cfg={"actor": True, "critic": True, "iteration": True, "optimizer": False})
-        say(f"[train] both agents from {args.init_weights} (iteration {runner.current_learning_iteration}), "
+        runner.load_state(loaded, args.init_weights, load_cfg=INIT_WEIGHTS)
+        say(f"[train] networks from {args.init_weights} (iteration {runner.current_learning_iteration}), "
             "fresh optimizers")
     tag = f"_{runner.current_learning_iteration}" if checkpoint is not None else ""
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
                else env.cfg)
-    say(f"[train] stage 2, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}, blind agent from "
-        f"{runner.stage1_info.get('checkpoint') or train_dict['blind_init']}, gate {runner.gate.mode} "
-        f"tau {runner.gate.tau}, logs in {log_dir}")
+    say(f"[train] stage {args.stage}, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}"
+        f"{stage.note(runner)}, logs in {log_dir}")
     runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
-    say(f"[train] done at iteration {runner.current_learning_iteration}")
+    say(f"[train] done at iteration {runner.current_learning_iteration}{stage.summary(runner)}")
     return log_dir
-
-
-# Stage -> entry point.
-STAGES: dict[int, Callable[[argparse.Namespace, object], Path]] = {1: run_stage1, 2: run_stage2}
 
 
 def main(argv: list[str] | None = None) -> Path:
@@ -250,7 +233,7 @@ def main(argv: list[str] | None = None) -> Path:
         distributed.init_process_group(args.device)
     cfg = envs.get_task(args.task).train_cfg(stage=args.stage)
     apply_overrides(cfg, parse_set_args(args.train_set))
-    log_dir = STAGES[args.stage](args, cfg)
+    log_dir = run(args, cfg)
     distributed.shutdown()
     return log_dir
 

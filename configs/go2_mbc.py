@@ -13,6 +13,8 @@ def env_cfg(stage: int = 1) -> LeggedEnvCfg:
         raise ValueError(f"stage must be 1 or 2, got {stage}")
     cfg = LeggedEnvCfg()
     cfg.terrain = TerrainCfg(mix=dict(STAGE_MIXES[stage]))
+    if stage == 2:
+        cfg.heightmap_noise.enabled = True  # "with the height-map noise on" (table "Heightmap Domain Randomizations")
     return cfg
 
 

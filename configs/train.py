@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from mbc_rl.obs_layout import BLIND_ACTOR_OBS, CRITIC_OBS, HEIGHTMAP, PERCEP_ACTOR_OBS
+
 
 @dataclass
 class PolicyCfg:
@@ -42,18 +44,25 @@ class CriticCfg:
 
 @dataclass
 class PpoCfg:
-    gamma: float = 0.99  # stage-1 table: Discount factor
-    lam: float = 0.95  # stage-1 table: GAE discount factor
-    num_learning_epochs: int = 5  # stage-1 table: Epochs per Rollout
-    num_mini_batches: int = 4  # stage-1 table: Minibatches per Epoch
-    entropy_coef: float = 0.01  # stage-1 table: Entropy Bonus
-    value_loss_coef: float = 1.0  # stage-1 table: Value Loss Coefficient
-    clip_param: float = 0.2  # stage-1 table: Clip range
+    """rsl-rl PPO's settings; both stages' tables give every agent the same values (stage-1 table, and both columns
+    of the stage-2 table), except the learning rate and its schedule."""
+
+    gamma: float = 0.99  # Discount factor
+    lam: float = 0.95  # GAE discount factor
+    num_learning_epochs: int = 5  # Epochs per Rollout
+    num_mini_batches: int = 4  # Minibatches per Epoch
+    entropy_coef: float = 0.01  # Entropy Bonus
+    value_loss_coef: float = 1.0  # Value Loss Coefficient
+    clip_param: float = 0.2  # Clip range
     schedule: str = "adaptive"  # stage-1 table: "KL Adaptive Learning Rate"
-    desired_kl: float = 0.01  # stage-1 table: Desired KL Divergence
+    desired_kl: float = 0.01  # stage-1 table: Desired KL Divergence (stage 2: only the adaptive-rate ablation)
     learning_rate: float = 1e-3  # (ours) start of the adaptive rate, rsl-rl's default
     max_grad_norm: float = 1.0  # (ours) rsl-rl's default
     use_clipped_value_loss: bool = True  # (ours) rsl-rl's default
+
+
+@dataclass
+class BlindPpoCfg(PpoCfg):
     action_penalty_coef: float = 0.1  # stage-1 table: Action Penalty Coefficient
     # (ours) on mean_i mean_j mu_ij^2: with "sum" (the P form) the first GPU run's mean actions shrank to 0.024 rad
     # offsets and the robots stood still (DESIGN.md, "The blind action penalty")
@@ -73,7 +82,7 @@ class RoaCfg:
 
 @dataclass
 class VaeCfg:
-    heightmap_key: str = "heightmap"
+    heightmap_key: str = HEIGHTMAP
     hidden_dims: list[int] = field(default_factory=lambda: [512])  # "Network Architecture": VAE Hidden Dims
     latent_dim: int = 36  # "Network Architecture": VAE Latent Dims
     activation: str = "elu"  # (ours)
@@ -102,9 +111,8 @@ class RunnerCfg:
     cuda_graph_update: bool = True  # (ours) replay each minibatch step as a CUDA graph (mbc_rl/algorithms/
     #                                 graphed_update.py) on a single CUDA device: the update is host-bound (1.7x on
     #                                 the H100, DESIGN.md "Benchmarks"); CPU and multi-GPU runs update eagerly
-    actor_obs: list[str] = field(default_factory=lambda: ["proprio", "proprio_history", "privileged", "a_percep"])
-    critic_obs: list[str] = field(  # the paper's s_critic = [o_t, v_t, e_t, h_t, a_percep, a_blind]
-        default_factory=lambda: ["proprio", "privileged", "heightmap", "a_percep", "a_blind"])
+    actor_obs: list[str] = field(default_factory=lambda: list(BLIND_ACTOR_OBS))  # s_blind = [o_t, v_hat, e_t, a_percep]
+    critic_obs: list[str] = field(default_factory=lambda: list(CRITIC_OBS))  # s_critic = [o_t, v_t, e_t, h_t, a_p, a_b]
 
 
 @dataclass
@@ -115,7 +123,7 @@ class BlindAgentCfg:
     seed: int = 1  # (ours)
     policy: PolicyCfg = field(default_factory=PolicyCfg)
     critic: CriticCfg = field(default_factory=CriticCfg)
-    ppo: PpoCfg = field(default_factory=PpoCfg)
+    ppo: BlindPpoCfg = field(default_factory=BlindPpoCfg)
     roa: RoaCfg = field(default_factory=RoaCfg)
     vae: VaeCfg = field(default_factory=VaeCfg)
     runner: RunnerCfg = field(default_factory=RunnerCfg)
@@ -221,19 +229,9 @@ class PerceptivePolicyCfg:
 
 
 @dataclass
-class PerceptivePpoCfg:
-    gamma: float = 0.99  # stage-2 table: Discount factor
-    lam: float = 0.95  # stage-2 table: GAE discount factor
-    num_learning_epochs: int = 5  # stage-2 table: Epochs per Rollout
-    num_mini_batches: int = 4  # stage-2 table: Minibatches per Epoch
-    entropy_coef: float = 0.01  # stage-2 table: Entropy Bonus
-    value_loss_coef: float = 1.0  # stage-2 table: Value Loss Coefficient
-    clip_param: float = 0.2  # stage-2 table: Clip range
+class PerceptivePpoCfg(PpoCfg):
     learning_rate: float = 1e-4  # stage-2 table: Learning rate (Perceptive Policy), fixed ...
     schedule: str = "fixed"  # ... ("Ablation Studies": adaptive rates were unstable here)
-    desired_kl: float = 0.01  # stage-1 table: Desired KL Divergence; used only by the adaptive-rate ablation
-    max_grad_norm: float = 1.0  # (ours) rsl-rl's default
-    use_clipped_value_loss: bool = True  # (ours) rsl-rl's default
 
 
 @dataclass
@@ -279,7 +277,7 @@ class Stage2Cfg:
             raise ValueError(f"percep_policy.init_std ({p.init_std}) must be in (0, percep_policy.max_std = "
                              f"{p.max_std}] (fix: --train-set percep_policy.max_std={p.init_std}, or a smaller init_std)")
         out["percep"] = {
-            "obs_groups": {"actor": ["proprio", "heightmap", "a_blind_now"], "critic": list(self.runner.critic_obs)},
+            "obs_groups": {"actor": list(PERCEP_ACTOR_OBS), "critic": list(self.runner.critic_obs)},
             "algorithm": {
                 "class_name": "mbc_rl.algorithms.perceptive_ppo:PerceptivePPO",
                 **dataclasses.asdict(self.percep_ppo),

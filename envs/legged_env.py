@@ -24,7 +24,7 @@ from configs.env import JOINT_NAMES, LeggedEnvCfg, TerminationCfg
 from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler
 from envs.randomization import NUM_ENV_PARAMS, DomainRandomizer
 from envs.rewards import RewardManager, RewardState
-from envs.rotations import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, wrap_to_pi, yaw_quat
+from envs.rotations import quat_rotate_inverse, roll_pitch_yaw, wrap_to_pi, yaw_quat
 from envs.sim import Simulator
 from envs.terrain import Terrain, TerrainCurriculum
 
@@ -397,12 +397,6 @@ class LeggedEnv(VecEnv):
         self.perception.set_available(mask.to(self.device, torch.bool))
 
     # --- helpers for tests, play and eval -----------------------------------------------------
-    def base_xy_in_origin_frame(self) -> torch.Tensor:
-        return self.sim.qpos[:, :2] - self.origins[:, :2]
-
-    def world_velocity(self) -> torch.Tensor:
-        return quat_rotate(self.base_quat, self.base_lin_vel)
-
     def lin_vel_in_heading_frame(self) -> torch.Tensor:
         """[N, 2] world xy velocity rotated by minus the heading target: x is progress along the commanded heading."""
         v, c, s = self.sim.qvel[:, 0:2], torch.cos(self.heading_target), torch.sin(self.heading_target)

@@ -69,7 +69,7 @@ class AgentActionObs(VecEnv):
         return self._with_actions(self.env.get_observations())
 
     def step(self, actions: torch.Tensor, a_blind: torch.Tensor | None = None, a_percep: torch.Tensor | None = None):
-        """Apply `actions`; record `a_blind` (default: `actions`, stage 1) and `a_percep` (stage 2) for the next step."""
+        """Apply `actions`; keep `a_blind` (default `actions`: stage 1) and `a_percep` (stage 2) for the next step."""
         obs, rewards, dones, extras = self.env.step(actions)
         reset = dones.view(-1, 1).bool()
         blind = actions if a_blind is None else a_blind

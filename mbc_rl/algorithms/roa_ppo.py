@@ -141,24 +141,22 @@ class RoaPPO(BasePPO):
 
     def _history_encoder_step(self, batch: Batch) -> dict[str, torch.Tensor]:
         loss = self.history_encoder_losses(batch)
-        self.history_encoder_optimizer.zero_grad()
-        loss.backward()
-        self.average_gradients(self.actor.history_encoder.parameters())
-        nn.utils.clip_grad_norm_(self.actor.history_encoder.parameters(), self.max_grad_norm)
-        self.history_encoder_optimizer.step()
-        return {"history_encoder": loss.detach()}
+        return {"history_encoder": self._own_step(loss, self.history_encoder_optimizer, self.actor.history_encoder)}
 
     def estimator_losses(self, batch: Batch) -> torch.Tensor:
         obs = batch.observations
         return estimator_loss(self.actor.estimate_velocity(obs), self.actor.true_velocity(obs))
 
     def _estimator_step(self, batch: Batch) -> torch.Tensor:
-        loss = self.estimator_losses(batch)
-        self.estimator_optimizer.zero_grad()
+        return self._own_step(self.estimator_losses(batch), self.estimator_optimizer, self.actor.estimator)
+
+    def _own_step(self, loss: torch.Tensor, optimizer: torch.optim.Optimizer, module: nn.Module) -> torch.Tensor:
+        """One step of a module trained by its own loss and Adam (the history encoder, the estimator)."""
+        optimizer.zero_grad()
         loss.backward()
-        self.average_gradients(self.actor.estimator.parameters())
-        nn.utils.clip_grad_norm_(self.actor.estimator.parameters(), self.max_grad_norm)
-        self.estimator_optimizer.step()
+        self.average_gradients(module.parameters())
+        nn.utils.clip_grad_norm_(module.parameters(), self.max_grad_norm)
+        optimizer.step()
         return loss.detach()
 
     # --- checkpoint --------------------------------------------------------------------------------------------

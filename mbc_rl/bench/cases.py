@@ -13,8 +13,6 @@ import torch
 from mbc_rl.bench.timing import MemoryProbe
 from mbc_rl.bench.training_probe import TrainingProbe
 
-# The stage-2 env as train.py builds it: height-map noise on (randomization and the height map are on by default).
-STAGE2_ENV = {"heightmap_noise.enabled": True}
 
 
 def env_case(task: str, stage: int, num_envs: int, device: torch.device, steps: int, overrides: dict) -> dict:
@@ -58,7 +56,7 @@ def _make_runner(stage: int, num_envs: int, device: torch.device, overrides: dic
 
     cfg, train = _train_dict(stage, steps_per_env, train_set)
     torch.manual_seed(cfg.seed)
-    env_overrides = {"seed": cfg.seed, **(STAGE2_ENV if stage == 2 else {}), **overrides}
+    env_overrides = {"seed": cfg.seed, **overrides}  # the stage's env as train.py builds it: the task's config
     env = envs.make_env("go2_mbc", num_envs=num_envs, device=str(device), stage=stage, **env_overrides)
     if stage == 1:
         return RoaRunner(env, train, log_dir=str(log_dir), device=str(device))

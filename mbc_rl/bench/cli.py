@@ -16,7 +16,7 @@ from typing import Any
 import torch
 
 import mbc_rl.bench
-from mbc_rl.bench.cases import STAGE2_ENV, env_case, make_stage1_checkpoint, train_case
+from mbc_rl.bench.cases import env_case, make_stage1_checkpoint, train_case
 from mbc_rl.bench.report import markdown, metadata, targets
 
 QUICK_TERRAIN = {"terrain.num_rows": 2, "terrain.num_cols": 4, "terrain.tile_size": 4.0, "terrain.border_size": 2.0,
@@ -91,10 +91,10 @@ def run(args: argparse.Namespace, argv: list[str]) -> dict:
                                          "env_overrides": overrides},
                               "env": [], "train": {}}
     for task in args.tasks:
-        stage, task_overrides = (2, {**STAGE2_ENV, **overrides}) if task == "go2_mbc" else (1, overrides)
+        stage = 2 if task == "go2_mbc" else 1  # the task config sets the stage-2 height-map noise
         for n in args.num_envs:
             log(f"env case {task} stage {stage}, {n} envs on {device}")
-            result["env"].append(env_case(task, stage, n, device, args.env_steps, task_overrides))
+            result["env"].append(env_case(task, stage, n, device, args.env_steps, overrides))
     with tempfile.TemporaryDirectory(prefix="mbc_bench_") as tmp:
         stage1_checkpoint = None
         for stage in sorted(args.train_stages):

@@ -1,5 +1,6 @@
 """The base of the stateless export modules (TorchScript / ONNX, mbc_rl/export.py): named tensor inputs, mean
-actions out, rsl-rl's exporter interface (`reset`, `get_dummy_inputs`, `input_names`, `output_names`)."""
+actions out, rsl-rl's exporter interface (`reset`, `get_dummy_inputs`, `input_names`, `output_names`), and the
+actors' side of it (`Deployable`: `as_jit` / `as_onnx` give the deploy module, never the training forward)."""
 
 from __future__ import annotations
 
@@ -42,3 +43,15 @@ class DeployPolicy(nn.Module):
     @property
     def output_names(self) -> list[str]:
         return list(self.OUTPUTS)
+
+
+class Deployable:
+    """Mixin for an rsl-rl actor model: its exporters get `DEPLOY(actor)`, the deploy path alone."""
+
+    DEPLOY: type[DeployPolicy]
+
+    def as_jit(self) -> DeployPolicy:
+        return self.DEPLOY(self)
+
+    def as_onnx(self, verbose: bool = False) -> DeployPolicy:
+        return self.as_jit()

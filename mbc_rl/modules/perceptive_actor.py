@@ -16,52 +16,9 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
-from mbc_rl.modules.deploy_policy import DeployPolicy
+from mbc_rl.modules.deploy_policy import Deployable, DeployPolicy
 from mbc_rl.obs_layout import BLIND_ACTION, BLIND_ACTION_NOW, HEIGHTMAP, PERCEP_ACTION, PROPRIO
 from rsl_rl.models import MLPModel
-
-
-class PerceptiveActor(MLPModel):
-    """Gaussian policy on [o_t, h_t, a_blind_now]; a zero-initialised mean head (optional)."""
-
-    def __init__(
-        self,
-        obs: TensorDict,
-        obs_groups: dict[str, list[str]],
-        obs_set: str,
-        output_dim: int,
-        hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
-        activation: str = "elu",
-        obs_normalization: bool = False,
-        distribution_cfg: dict | None = None,
-        proprio_key: str = PROPRIO,
-        heightmap_key: str = HEIGHTMAP,
-        blind_action_key: str = BLIND_ACTION_NOW,
-        zero_init_output: bool = True,
-    ) -> None:
-        roles = [proprio_key, heightmap_key, blind_action_key]
-        if list(obs_groups[obs_set]) != roles:
-            raise ValueError(f"obs_groups['{obs_set}'] must be exactly {roles} (the export's input order), "
-                             f"got {obs_groups[obs_set]}")
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-                         distribution_cfg)
-        self.proprio_key, self.heightmap_key, self.blind_action_key = roles
-        self.input_dims = [obs[k].shape[-1] for k in roles]
-        if zero_init_output:
-            last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
-            nn.init.zeros_(last.weight)
-            nn.init.zeros_(last.bias)
-
-    @torch.no_grad()
-    def deploy_forward(self, obs: TensorDict) -> torch.Tensor:
-        """Mean action from an observation TensorDict (evaluation, play)."""
-        return self(obs)
-
-    def as_jit(self) -> nn.Module:
-        return PerceptiveDeployPolicy(self)
-
-    def as_onnx(self, verbose: bool = False) -> nn.Module:
-        return PerceptiveDeployPolicy(self)
 
 
 class PerceptiveDeployPolicy(DeployPolicy):
@@ -78,3 +35,39 @@ class PerceptiveDeployPolicy(DeployPolicy):
     def forward(self, proprio: torch.Tensor, heightmap: torch.Tensor, a_blind: torch.Tensor) -> torch.Tensor:
         x = self.obs_normalizer(torch.cat([proprio, heightmap, a_blind], dim=-1))
         return self.deterministic_output(self.mlp(x))
+
+
+class PerceptiveActor(Deployable, MLPModel):
+    """Gaussian policy on [o_t, h_t, a_blind_now]; a zero-initialised mean head (optional)."""
+
+    DEPLOY = PerceptiveDeployPolicy  # what the exporters write
+
+    def __init__(
+        self,
+        obs: TensorDict,
+        obs_groups: dict[str, list[str]],
+        obs_set: str,
+        output_dim: int,
+        hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
+        proprio_key: str = PROPRIO,
+        heightmap_key: str = HEIGHTMAP,
+        blind_action_key: str = BLIND_ACTION_NOW,
+        zero_init_output: bool = True,
+        **model_kwargs,  # rsl-rl MLPModel's activation, obs_normalization, distribution_cfg
+    ) -> None:
+        roles = [proprio_key, heightmap_key, blind_action_key]
+        if list(obs_groups[obs_set]) != roles:
+            raise ValueError(f"obs_groups['{obs_set}'] must be exactly {roles} (the export's input order), "
+                             f"got {obs_groups[obs_set]}")
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, **model_kwargs)
+        self.proprio_key, self.heightmap_key, self.blind_action_key = roles
+        self.input_dims = [obs[k].shape[-1] for k in roles]
+        if zero_init_output:
+            last = [m for m in self.mlp.modules() if isinstance(m, nn.Linear)][-1]
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+
+    @torch.no_grad()
+    def deploy_forward(self, obs: TensorDict) -> torch.Tensor:
+        """Mean action from an observation TensorDict (evaluation, play)."""
+        return self(obs)

@@ -21,7 +21,7 @@ import torch
 import torch.nn as nn
 from tensordict import TensorDict
 
-from mbc_rl.modules.deploy_policy import DeployPolicy
+from mbc_rl.modules.deploy_policy import Deployable, DeployPolicy
 from mbc_rl.obs_layout import HISTORY, PERCEP_ACTION, PRIV_ENV, PRIV_LIN_VEL, PRIVILEGED, PROPRIO
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, HiddenState
@@ -69,8 +69,32 @@ class HistoryEncoder(nn.Module):
         return self.out(self.convs(x).flatten(1))
 
 
-class RoaActor(MLPModel):
+class RoaDeployPolicy(DeployPolicy):
+    """What runs on the robot: (proprio, proprio_history, a_percep) -> mean action. No privileged input."""
+
+    INPUTS = (PROPRIO, HISTORY, PERCEP_ACTION)
+
+    def __init__(self, actor: RoaActor) -> None:
+        super().__init__([actor.proprio_dim, actor.history_dim, actor.percep_action_dim])
+        self.copy_actor_head(actor)
+        self.estimator = copy.deepcopy(actor.estimator)
+        self.history_encoder = copy.deepcopy(actor.history_encoder)
+        self.proprio_dim = actor.proprio_dim
+        self.history_length = actor.history_length
+        self.percep_action_dim = actor.percep_action_dim
+
+    def forward(self, proprio: torch.Tensor, proprio_history: torch.Tensor, a_percep: torch.Tensor) -> torch.Tensor:
+        o_t = self.obs_normalizer(proprio)
+        frames = proprio_history.reshape(-1, self.history_length, self.proprio_dim)
+        history = self.obs_normalizer(frames).reshape(-1, self.history_length * self.proprio_dim)
+        latent = torch.cat([o_t, self.estimator(history), self.history_encoder(history), a_percep], dim=-1)
+        return self.deterministic_output(self.mlp(latent))
+
+
+class RoaActor(Deployable, MLPModel):
     """rsl-rl actor model whose latent is [o_t, v_hat, z, a_percep] built from four observation groups."""
+
+    DEPLOY = RoaDeployPolicy  # what the exporters write
 
     def __init__(
         self,
@@ -79,9 +103,6 @@ class RoaActor(MLPModel):
         obs_set: str,
         output_dim: int,
         hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
-        activation: str = "elu",
-        obs_normalization: bool = False,
-        distribution_cfg: dict | None = None,
         proprio_key: str = PROPRIO,
         history_key: str = HISTORY,
         privileged_key: str = PRIVILEGED,
@@ -90,13 +111,14 @@ class RoaActor(MLPModel):
         priv_encoder_dims: tuple[int, ...] | list[int] = (256, 128),
         estimator_dims: tuple[int, ...] | list[int] = (256, 128),
         history_encoder_cfg: dict | None = None,
+        activation: str = "elu",
+        **model_kwargs,  # rsl-rl MLPModel's obs_normalization, distribution_cfg
     ) -> None:
         # Set before the base init, which calls _get_obs_dim and _get_latent_dim (dims come from the obs shapes)
         self.proprio_key, self.history_key = proprio_key, history_key
         self.privileged_key, self.percep_action_key = privileged_key, percep_action_key
         self.latent_dim = latent_dim
-        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization,
-                         distribution_cfg)
+        super().__init__(obs, obs_groups, obs_set, output_dim, hidden_dims, activation, **model_kwargs)
         self.priv_encoder = MLP(self.env_param_dim, latent_dim, priv_encoder_dims, activation)
         self.estimator = MLP(self.history_dim, self.lin_vel_dim, estimator_dims, activation)
         self.history_encoder = HistoryEncoder(self.proprio_dim, self.history_length, latent_dim,
@@ -179,32 +201,3 @@ class RoaActor(MLPModel):
         """Mean action as deployed (history encoder + estimator), from an observation TensorDict."""
         with self.use_history_latent():
             return self(obs)
-
-    # --- export: the deploy path only ----------------------------------------------------------------------------
-    def as_jit(self) -> nn.Module:
-        return RoaDeployPolicy(self)
-
-    def as_onnx(self, verbose: bool = False) -> nn.Module:
-        return RoaDeployPolicy(self)
-
-
-class RoaDeployPolicy(DeployPolicy):
-    """What runs on the robot: (proprio, proprio_history, a_percep) -> mean action. No privileged input."""
-
-    INPUTS = (PROPRIO, HISTORY, PERCEP_ACTION)
-
-    def __init__(self, actor: RoaActor) -> None:
-        super().__init__([actor.proprio_dim, actor.history_dim, actor.percep_action_dim])
-        self.copy_actor_head(actor)
-        self.estimator = copy.deepcopy(actor.estimator)
-        self.history_encoder = copy.deepcopy(actor.history_encoder)
-        self.proprio_dim = actor.proprio_dim
-        self.history_length = actor.history_length
-        self.percep_action_dim = actor.percep_action_dim
-
-    def forward(self, proprio: torch.Tensor, proprio_history: torch.Tensor, a_percep: torch.Tensor) -> torch.Tensor:
-        o_t = self.obs_normalizer(proprio)
-        frames = proprio_history.reshape(-1, self.history_length, self.proprio_dim)
-        history = self.obs_normalizer(frames).reshape(-1, self.history_length * self.proprio_dim)
-        latent = torch.cat([o_t, self.estimator(history), self.history_encoder(history), a_percep], dim=-1)
-        return self.deterministic_output(self.mlp(latent))
