@@ -32,13 +32,9 @@ import torch
 
 from configs.overrides import apply_overrides, parse_set_args
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, load_checkpoint, new_run_dir, resolve_checkpoint
-from mbc_rl.runners.multi_agent_runner import (
-    MultiAgentRunner,
-    adopt_architecture,
-    needs_stage1,
-    resolve_stage1_checkpoint,
-)
+from mbc_rl.runners.multi_agent_runner import MultiAgentRunner
 from mbc_rl.runners.roa_runner import RoaRunner
+from mbc_rl.runners.stage1_handoff import adopt_architecture, needs_stage1, resolve_stage1_checkpoint
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

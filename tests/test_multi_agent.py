@@ -25,12 +25,8 @@ from mbc_rl.modules.heightmap_vae import HeightmapVAE
 from mbc_rl.checkpoint import MULTI_AGENT_FORMAT
 from mbc_rl.controller import load_controller
 from mbc_rl.modules.mbc_policy import MbcDeployPolicy, load_mbc_policy
-from mbc_rl.runners.multi_agent_runner import (
-    MultiAgentRunner,
-    adopt_architecture,
-    needs_stage1,
-    resolve_stage1_checkpoint,
-)
+from mbc_rl.runners.multi_agent_runner import MultiAgentRunner
+from mbc_rl.runners.stage1_handoff import adopt_architecture, needs_stage1, resolve_stage1_checkpoint
 from tests.fake_env import FakeLeggedEnv
 from tests.test_roa_runner import scalars
 

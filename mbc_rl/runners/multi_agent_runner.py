@@ -16,9 +16,7 @@ frozen stage-1 VAE and tau live in the checkpoint. Under torchrun both agents av
 
 from __future__ import annotations
 
-import copy
 import os
-from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -28,64 +26,12 @@ from mbc_rl.agent_obs import perceptive_obs, summed_action
 from mbc_rl.algorithms.perception_gate import GateStatistics, PerceptionGate
 from mbc_rl.algorithms.perceptive_ppo import PerceptivePPO
 from mbc_rl.algorithms.roa_ppo import RoaPPO
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, checkpoints_in, load_checkpoint, \
-    resolve_checkpoint
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, load_checkpoint
 from mbc_rl.obs_layout import PERCEP_ACTION
 from mbc_rl.runners.roa_runner import RoaRunner
+from mbc_rl.runners.stage1_handoff import adopt_architecture, needs_stage1
 from rsl_rl.env import VecEnv
 from rsl_rl.utils import resolve_callable
-
-ARCHITECTURE_KEYS = ("obs_groups", "actor", "critic")
-
-
-def needs_stage1(train_cfg: dict) -> bool:
-    """A stage-1 checkpoint is needed for a pretrained blind agent or for the VAE gate."""
-    return train_cfg["blind_init"] == "pretrained" or train_cfg["gate"]["mode"] == "vae"
-
-
-def resolve_stage1_checkpoint(log_root: str | os.PathLike, experiment_name: str, given: str | None = None) -> Path:
-    """`given` (a model_<k>.pt or a run directory: its latest) or the latest stage-1 checkpoint; format checked."""
-    if given is None:
-        try:
-            path = resolve_checkpoint(log_root, experiment_name)
-        except FileNotFoundError:
-            raise FileNotFoundError(
-                f"no stage-1 checkpoint under {Path(log_root) / experiment_name}: train stage 1 first "
-                f"(python train.py --task go2_mbc --stage 1 --log-dir {log_root}) or pass --stage1-checkpoint PATH"
-            ) from None
-    elif Path(given).is_dir():
-        found = checkpoints_in(given)
-        if not found:
-            raise FileNotFoundError(f"--stage1-checkpoint {given}: the directory holds no model_<k>.pt")
-        path = found[-1][1]
-    elif Path(given).is_file():
-        path = Path(given)
-    else:
-        raise FileNotFoundError(f"--stage1-checkpoint {given}: no such file or directory")
-    fmt = load_checkpoint(path, map_location="cpu").get("format")
-    if fmt != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a stage-1 checkpoint ({CHECKPOINT_FORMAT}, got {fmt!r}); "
-                         "pass a model_<k>.pt written by `train.py --stage 1`")
-    return path
-
-
-def adopt_architecture(train_cfg: dict, state: dict) -> dict:
-    """Take the network shapes from a checkpoint so its weights load: a stage-1 one gives the VAE (and the blind
-    agent's actor, critic and obs groups when it is pretrained); a stage-2 one (resume) gives everything."""
-    saved = state["train_cfg"]
-    if state.get("format") == CHECKPOINT_FORMAT:
-        if train_cfg["blind_init"] == "pretrained":
-            train_cfg.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
-    elif state.get("format") == MULTI_AGENT_FORMAT:
-        train_cfg.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
-        train_cfg["percep"].update({key: copy.deepcopy(saved["percep"][key]) for key in ARCHITECTURE_KEYS})
-    else:
-        raise ValueError(f"unknown checkpoint format {state.get('format')!r}")
-    vae_config = state["vae_config"]
-    train_cfg["vae"]["model"] = {key: copy.deepcopy(vae_config[key]) for key in ("latent_dim", "hidden_dims",
-                                                                                  "activation")}
-    return train_cfg
-
 
 def tile_type_table(env: VecEnv) -> torch.Tensor | None:
     """The terrain grid's tile types [rows, cols] (indices into TERRAIN_TYPES) on the curriculum's device, or None
