@@ -33,6 +33,7 @@ from mbc_rl.runners.stage1_handoff import adopt_architecture, needs_stage1
 from rsl_rl.env import VecEnv
 from rsl_rl.utils import resolve_callable
 
+
 def tile_type_table(env: VecEnv) -> torch.Tensor | None:
     """The terrain grid's tile types [rows, cols] (indices into TERRAIN_TYPES) on the curriculum's device, or None
     for an env without a terrain grid and curriculum."""
