@@ -96,7 +96,7 @@ def rise_section(plays: list[dict]) -> list[str]:
 
 
 def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out: Path,
-                  manifest_path: Path = MANIFEST, rise_dirs: list[Path] = ()) -> str:
+                  manifest_path: Path = MANIFEST, rise_dirs: list[Path] = (), sim2sim: Path | None = None) -> str:
     manifest = read_json(manifest_path, "manifest")
     tough = read_json(eval_dir / "eval_tough.json", "tough evaluation")
     failure = read_json(eval_dir / "eval_perception_failure.json", "perception-failure evaluation")
@@ -126,6 +126,12 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                              "--terrain stairs --stair-rise M --drop-heightmap-at 5s --out DIR)")
     if rises:
         lines += rise_section(rises)
+    if sim2sim is not None:  # mbc_rl.sim2sim.table's page, one level down: the exported controller in C MuJoCo
+        if not sim2sim.is_file():
+            raise SystemExit(f"[results] no sim-to-sim table at {sim2sim} (fix: python -m mbc_rl.sim2sim.table ... --out "
+                             f"{sim2sim})")
+        table = sim2sim.read_text().splitlines()
+        lines += ["#" + table[0], *table[1:], ""] if table and table[0].startswith("# ") else table
     text = "\n".join(lines)
     out.write_text(text)
     return text
@@ -138,10 +144,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rises", nargs="*", type=Path, default=[],
                    help="play.py --out dirs of drop plays on stairs of several risers (--stair-rise)")
     p.add_argument("--curves", nargs="*", type=Path, default=[], help="training-curve PNGs (scripts/plot_runs.py)")
+    p.add_argument("--sim2sim", type=Path, default=None, help="mbc_rl.sim2sim.table's Markdown (--out), as a section")
     p.add_argument("--manifest", type=Path, default=MANIFEST)
     p.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     args = p.parse_args(argv)
-    write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises)
+    write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises, args.sim2sim)
     print(f"[results] wrote {args.out}")
 
 

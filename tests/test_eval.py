@@ -229,3 +229,15 @@ def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_ev
     assert "--percep-off-after-drop" in text and (out.parent / "figures/results_drop_stairs_blind_alone.png").is_file()
     with pytest.raises(SystemExit, match="python -m mbc_rl.eval --protocol tough"):
         write_results(tmp_path, [], [], tmp_path / "RESULTS.md")  # no evaluations there: the command that makes them
+
+
+def test_results_md_takes_the_sim_to_sim_table_as_a_section(tiny_evals, tmp_path):
+    from scripts.write_results import write_results
+
+    eval_dir, _, _ = tiny_evals
+    table = tmp_path / "sim2sim_table.md"
+    table.write_text("# Sim-to-sim: MuJoCo-Warp protocol vs plain C MuJoCo\n\n| controller | terrain |\n|---|---|\n")
+    with pytest.raises(SystemExit, match="python -m mbc_rl.sim2sim.table"):
+        write_results(eval_dir, [], [], tmp_path / "RESULTS.md", sim2sim=tmp_path / "missing.md")
+    text = write_results(eval_dir, [], [], tmp_path / "RESULTS.md", sim2sim=table)
+    assert "\n## Sim-to-sim: MuJoCo-Warp protocol vs plain C MuJoCo\n" in text and "| controller | terrain |" in text
