@@ -69,8 +69,9 @@ def test_sampler_matches_mj_ray_on_every_type(every_type, every_type_model):
             ours = sampler.heights(torch.tensor(xy, dtype=torch.float32)).numpy()
             err = np.abs(ours - ray).max()
             assert err < 0.01, f"{every_type.tile(r, c).type_name} row {r}: {err:.4f} m"
-    xy = np.random.default_rng(1).uniform(-1.0, [17.0, 73.0], (4000, 2))
-    assert np.allclose(every_type.height_at(xy), sampler.heights(torch.tensor(xy, dtype=torch.float32)).numpy(), atol=2e-4)
+    # the same float32 points for both: on a 1 m wall over one 0.02 m cell, float32's ~8e-6 m at x = 70 m is 4e-4 m
+    xy = np.random.default_rng(1).uniform(-1.0, [17.0, 73.0], (4000, 2)).astype(np.float32)
+    assert np.allclose(every_type.height_at(xy), sampler.heights(torch.tensor(xy)).numpy(), atol=2e-4)
 
 
 def test_triangulation_diagonal_is_the_one_mujoco_uses():
