@@ -6,6 +6,8 @@ optimizer_state_dict), ROA-PPO's optimizer states, the VAE (vae_config, vae_stat
 vae_tau, vae_tau_paper, vae_tau_stats, vae_holdout_mask), iter, infos, train_cfg, obs_shapes, num_actions.
 A stage-2 checkpoint (`MULTI_AGENT_FORMAT`) holds each agent's PPO keys under `blind` and `percep`, the frozen VAE,
 tau, gate_mode and the stage-1 source (mbc_rl/runners/multi_agent_runner.py).
+A comparison method's checkpoint (`POLICY_FORMAT`) holds rsl-rl PPO's keys of its one agent and `train_cfg['method']`
+(mbc_rl/runners/policy_runner.py).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from rsl_rl.utils import resolve_class
 
 CHECKPOINT_FORMAT = "mbc-blind-v1"  # stage 1
 MULTI_AGENT_FORMAT = "mbc-multi-agent-v1"  # stage 2
+POLICY_FORMAT = "mbc-policy-v1"  # one PPO agent: the comparison methods (mbc_rl/methods.py)
 _MODEL_FILE = re.compile(r"^model_(\d+)\.pt$")
 
 

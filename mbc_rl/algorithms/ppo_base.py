@@ -26,10 +26,11 @@ from rsl_rl.storage import RolloutStorage
 Batch = RolloutStorage.Batch
 
 
-def fit_distribution(actor: torch.nn.Module, obs) -> None:
+def fit_distribution(actor: torch.nn.Module, obs, masks: torch.Tensor | None = None, hidden_state=None) -> None:
     """The actor's action distribution at `obs`, as `actor(obs, stochastic_output=True)` leaves it, without the
-    sample it draws: the update never uses it, and a CUDA graph cannot capture that draw (H100, session 6)."""
-    actor.distribution.update(actor.mlp(actor.get_latent(obs)))
+    sample it draws: the update never uses it, and a CUDA graph cannot capture that draw (H100, session 6).
+    `masks` and `hidden_state`: a recurrent actor's padded trajectories (rsl-rl's recurrent minibatches)."""
+    actor.distribution.update(actor.mlp(actor.get_latent(obs, masks, hidden_state)))
 
 
 def ppo_terms(alg: PPO, batch: Batch) -> dict[str, torch.Tensor]:
@@ -37,9 +38,9 @@ def ppo_terms(alg: PPO, batch: Batch) -> dict[str, torch.Tensor]:
     (for action penalties). Adapts a KL-adaptive learning rate first (under a CUDA graph on the device: a graph
     cannot read the KL on the host)."""
     obs = batch.observations
-    fit_distribution(alg.actor, obs)
+    fit_distribution(alg.actor, obs, batch.masks, batch.hidden_states[0])
     log_prob = alg.actor.get_output_log_prob(batch.actions)
-    values = alg.critic(obs)
+    values = alg.critic(obs, masks=batch.masks, hidden_state=batch.hidden_states[1])
     entropy = alg.actor.output_entropy.mean()
     mean_actions = alg.actor.output_mean
     if alg.desired_kl is not None and alg.schedule == "adaptive":
@@ -108,6 +109,18 @@ class BasePPO(PPO):
         """The actor parameters PPO's Adam steps (ROA-PPO leaves out its estimator and history encoder)."""
         return list(self.actor.parameters())
 
+    # --- the runner's hooks ----------------------------------------------------------------------------------------
+    def begin_iteration(self, it: int) -> None:
+        """Per-iteration schedule, set before the rollout (ROA-PPO: its latent source); plain PPO has none."""
+
+    def iteration_scalars(self) -> dict[str, float]:
+        """TensorBoard scalars of the schedule (ROA-PPO: its coefficient and iteration kind)."""
+        return {}
+
+    def mini_batches(self):
+        """The update's minibatches: shuffled samples (a recurrent PPO: whole trajectories)."""
+        return self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+
     # --- loss ------------------------------------------------------------------------------------------------------
     def extra_losses(self, batch: Batch, mean_actions: torch.Tensor) -> dict[str, tuple[torch.Tensor | float | None,
                                                                                        torch.Tensor]]:
@@ -157,13 +170,13 @@ class BasePPO(PPO):
         return portable_state(super().save())
 
 
-def run_update(alg: PPO, step: Callable[[Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
+def run_update(alg: BasePPO, step: Callable[[Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
     """rsl-rl PPO's update frame: `step` on every minibatch of every epoch, then the observation normalizers on the
     rollout and a cleared storage; returns each loss averaged over the minibatches (one host read per loss)."""
     sums: dict[str, torch.Tensor] = {}
     num_updates = 0
     graphed: GraphedUpdate | None = getattr(alg, "graphed", None)
-    for batch in alg.storage.mini_batch_generator(alg.num_mini_batches, alg.num_learning_epochs):
+    for batch in alg.mini_batches():
         for key, value in step(batch if graphed is None else graphed.load(batch)).items():
             sums[key] = sums.get(key, 0.0) + value.detach()
         num_updates += 1

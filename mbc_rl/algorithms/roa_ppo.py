@@ -107,6 +107,9 @@ class RoaPPO(BasePPO):
         self.roa_reg_coef = linear_ramp(it, start, length, v0, v1)
         self._roa_reg_coef.fill_(self.roa_reg_coef)
 
+    def iteration_scalars(self) -> dict[str, float]:
+        return {"ROA/reg_coef": self.roa_reg_coef, "ROA/history_iteration": float(self.history_iteration)}
+
     # --- rollout -----------------------------------------------------------------------------------------------
     def act(self, obs):
         if self.history_iteration:

@@ -10,8 +10,8 @@ Per step t (docs/DESIGN.md, "Stage 2: MAPPO and the perception gate"; the groups
     a_blind  ~ pi_blind(o_t, v_hat, z, a_percep = mean a_percep_{t-1})      sampled first
     a_percep ~ pi_percep(o_t, h_t, a_blind_now = mean a_blind_t)            I_t = [E(h_t) <= tau] stored with it
     env.step(a_blind + a_percep); both agents store the env's reward
-The loop is RoaRunner's; this runner overrides the steps that differ (act, update, logs, checkpoint keys). The
-frozen stage-1 VAE and tau live in the checkpoint. Under torchrun both agents average their gradients over the ranks.
+The loop is PolicyRunner's (through RoaRunner); this runner overrides the steps that differ (act, update, logs,
+checkpoint keys). The frozen stage-1 VAE and tau live in the checkpoint. Under torchrun both agents average their gradients over the ranks.
 """
 
 from __future__ import annotations

@@ -1,151 +1,43 @@
-"""Stage 1 ("Blind Pretrain"): rsl-rl's OnPolicyRunner training the ROA blind agent and the height-map VAE together,
-and the loop both stages share (stage 2, MultiAgentRunner, overrides the steps that differ).
+"""Stage 1 ("Blind Pretrain"): the ROA blind agent and the height-map VAE trained together, on the loop every runner
+shares (mbc_rl/runners/policy_runner.py); stage 2 (MultiAgentRunner) subclasses this one.
 
-Each iteration: `begin_iteration` (stage 1: z_priv, or z_hist every `history_encoder_interval` iterations),
-`collect_rollout` (the agents act, the env steps, the storages fill, returns), `update` (stage 1: the VAE on the
-rollout's height maps, then ROA-PPO), TensorBoard scalars and a one-line console summary. Every save measures tau
-on the held-out maps and writes the checkpoint atomically (mbc_rl/checkpoint.py).
-Under torchrun every rank runs this loop on its own envs with the networks kept identical (mbc_rl/distributed.py);
-rank 0 alone logs and writes checkpoints.
+What stage 1 adds to the loop: `begin_iteration` sets z_priv, or z_hist every `history_encoder_interval` iterations
+(RoaPPO); `update` trains the VAE on the rollout's height maps, then ROA-PPO; every save measures tau on the
+held-out maps. Under torchrun the VAE's gradients and tau are averaged / reduced over the ranks too.
 """
 
 from __future__ import annotations
 
-import os
-import time
-
 import torch
-from tensordict import TensorDict
 
-from mbc_rl.agent_obs import AgentActionObs
-from mbc_rl.algorithms.graphed_update import GraphedUpdate
 from mbc_rl.algorithms.roa_ppo import RoaPPO
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, atomic_save, load_checkpoint
-from mbc_rl.distributed import broadcast_module, init_process_group
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT
+from mbc_rl.distributed import broadcast_module
 from mbc_rl.modules.heightmap_vae import HeightmapVAE, HeightmapVAETrainer
-from mbc_rl.runners.logger import RoaLogger
+from mbc_rl.runners.policy_runner import PolicyRunner
 from rsl_rl.env import VecEnv
-from rsl_rl.runners import OnPolicyRunner
-from rsl_rl.utils import check_nan
 
 
-class RoaRunner(OnPolicyRunner):
-    """OnPolicyRunner for ROA-PPO + the height-map VAE; `current_learning_iteration` counts completed iterations."""
+class RoaRunner(PolicyRunner):
+    """PolicyRunner for ROA-PPO + the height-map VAE; `current_learning_iteration` counts completed iterations."""
 
     alg: RoaPPO
+    ALGORITHM = RoaPPO
     FORMAT = CHECKPOINT_FORMAT  # what save writes and load_state accepts
 
     def __init__(self, env: VecEnv, train_cfg: dict, log_dir: str | None = None, device: str = "cpu") -> None:
-        env = env if isinstance(env, AgentActionObs) else AgentActionObs(env)
-        if train_cfg.get("tf32_matmul", False):  # process-wide, as torch offers it; a no-op on CPU
-            torch.backends.cuda.matmul.allow_tf32 = True
         super().__init__(env, train_cfg, log_dir, device)
-        if not isinstance(self.alg, RoaPPO):
-            raise TypeError(f"RoaRunner needs algorithm.class_name to be a RoaPPO, got {type(self.alg).__name__}")
-        self.logger = RoaLogger(log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
-                                is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
-                                gpu_global_rank=self.gpu_global_rank, device=self.device)
         obs = self.env.get_observations()
-        self.obs_shapes = {key: tuple(value.shape[1:]) for key, value in obs.items()}
         vae_cfg = self.cfg["vae"]
         self.heightmap_key = vae_cfg["heightmap_key"]
         self.vae = HeightmapVAE(obs[self.heightmap_key].shape[-1], **vae_cfg["model"]).to(self.device)
         self.vae_trainer = HeightmapVAETrainer(self.vae, self.env.num_envs, self.device, **vae_cfg["trainer"],
                                                multi_gpu_cfg=self.cfg["multi_gpu"])
-        self._saved_at: int | None = None
-        self.alg.graphed = self.graphed_update()
-
-    def graphed_update(self) -> GraphedUpdate | None:
-        """A CUDA-graph holder for one agent's minibatch steps when runner.cuda_graph_update is on and the run is on
-        one CUDA device (else None: eager). Multi-GPU runs stay eager: the gradient all-reduce sits between backward
-        and step, outside any capture."""
-        if not self.cfg.get("cuda_graph_update", False) or self.is_distributed:
-            return None
-        if torch.device(self.device).type != "cuda":
-            return None
-        return GraphedUpdate(self.device)
-
-    def _configure_multi_gpu(self) -> None:
-        """rsl-rl's torchrun setup, with gloo allowed for `--device cpu` (tests); NCCL on cuda:<local rank>."""
-        self.cfg["multi_gpu"] = init_process_group(self.device)
-        self.is_distributed = self.cfg["multi_gpu"] is not None
-        ranks = self.cfg["multi_gpu"] or {"global_rank": 0, "local_rank": 0, "world_size": 1}
-        self.gpu_global_rank, self.gpu_local_rank = ranks["global_rank"], ranks["local_rank"]
-        self.gpu_world_size = ranks["world_size"]
-
-    @property
-    def agents(self) -> tuple:
-        """The learning agents, each with its own storage and update (stage 1: the blind one)."""
-        return (self.alg,)
 
     def broadcast_parameters(self) -> None:
         """Rank 0's networks on every rank before training: the agents and the VAE."""
-        for alg in self.agents:
-            alg.broadcast_parameters()
+        super().broadcast_parameters()
         broadcast_module(self.vae)
-
-    def train_mode(self) -> None:
-        for alg in self.agents:
-            alg.train_mode()
-
-    # --- the loop both stages share ---------------------------------------------------------------------------------
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
-        obs = self._start_learning(init_at_random_ep_len)
-        start_it = self.current_learning_iteration
-        total_it = start_it + num_learning_iterations
-        for it in range(start_it, total_it):
-            start = time.time()
-            self.begin_iteration(it)
-            obs = self.collect_rollout(obs)
-            collect_time = time.time() - start
-            start = time.time()
-            scalars = self.rollout_scalars()  # before the update clears the storages
-            loss_dict = self.update()
-            learn_time = time.time() - start
-            self.current_learning_iteration = it + 1
-            self.logger.log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
-                            learn_time=learn_time, loss_dict=loss_dict, learning_rate=self.alg.learning_rate,
-                            action_std=self.alg.get_policy().output_std, rnd_weight=None)
-            self._log_scalars(it, {**scalars, **self.iteration_scalars()})
-            if self.current_learning_iteration % self.cfg["save_interval"] == 0:
-                self.save_checkpoint()
-        if self._saved_at != self.current_learning_iteration:
-            self.save_checkpoint()
-
-    def _start_learning(self, init_at_random_ep_len: bool) -> TensorDict:
-        """Random episode phases, train mode, rank-0 weights, the log writer; the first observation."""
-        if init_at_random_ep_len:
-            self.env.episode_length_buf = torch.randint_like(
-                self.env.episode_length_buf, high=int(self.env.max_episode_length)
-            )
-        self.train_mode()
-        if self.is_distributed:
-            self.broadcast_parameters()
-        self.logger.init_logging_writer()
-        return self.env.get_observations().to(self.device)
-
-    def begin_iteration(self, it: int) -> None:
-        self.alg.begin_iteration(it)  # the rollout latent (z_priv / z_hist) and the ROA coefficient
-
-    def act(self, obs: TensorDict) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The action the env applies, and the agents' actions the env wrapper records (stage 1: the applied one)."""
-        return self.alg.act(obs), {}
-
-    def collect_rollout(self, obs: TensorDict) -> TensorDict:
-        """num_steps_per_env steps into every agent's storage, then their returns; returns the last observation."""
-        with torch.inference_mode():
-            for _ in range(self.cfg["num_steps_per_env"]):
-                actions, agent_actions = self.act(obs)
-                obs, rewards, dones, extras = self.env.step(actions.to(self.env.device), **agent_actions)
-                if self.cfg.get("check_for_nan", True):
-                    check_nan(obs, rewards, dones)
-                obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
-                for alg in self.agents:  # cooperative: one reward for all agents
-                    alg.process_env_step(obs, rewards, dones, extras)
-                self.logger.process_env_step(rewards, dones, extras)
-            for alg in self.agents:
-                alg.compute_returns(obs)
-        return obs
 
     def update(self) -> dict[str, float]:
         # The VAE reads the rollout's maps before the PPO update recycles the storage
@@ -153,29 +45,10 @@ class RoaRunner(OnPolicyRunner):
         loss_dict.update(self.alg.update())
         return loss_dict
 
-    def rollout_scalars(self) -> dict[str, float]:
-        """Scalars read from the filled storages (stage 1: none)."""
-        return {}
-
-    def iteration_scalars(self) -> dict[str, float]:
-        return {"ROA/reg_coef": self.alg.roa_reg_coef, "ROA/history_iteration": float(self.alg.history_iteration)}
-
-    def _log_scalars(self, it: int, scalars: dict[str, float]) -> None:
-        if self.logger.writer is not None:
-            for key, value in scalars.items():
-                self.logger.writer.add_scalar(key, value, it)
-
     # --- checkpoints ------------------------------------------------------------------------------------------------
-    def save_checkpoint(self) -> str | None:
-        """model_<completed iterations>.pt in the log dir (needs a writer: rank 0). Every rank calls it at the same
-        iterations: tau is a collective over the ranks' held-out maps."""
+    def prepare_checkpoint(self) -> None:
+        """tau is a collective over the ranks' held-out maps: every rank measures it before a save."""
         self.measure_tau()
-        self._saved_at = self.current_learning_iteration  # on every rank, so none saves again at the end
-        if self.logger.writer is None:
-            return None
-        path = os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt")
-        self.save(path)
-        return path
 
     def measure_tau(self) -> None:
         """tau = the largest held-out reconstruction error now, logged beside the paper's."""
@@ -191,63 +64,9 @@ class RoaRunner(OnPolicyRunner):
         """The stage's own checkpoint keys: rsl-rl PPO's and ROA-PPO's, the VAE, its optimizer and tau."""
         return {**self.alg.save(), **self.vae_trainer.state_dict()}
 
-    def save(self, path: str, infos: dict | None = None) -> None:
-        saved = {**self.checkpoint_state(), "format": self.FORMAT, "iter": self.current_learning_iteration,
-                 "infos": infos, "train_cfg": self.cfg, "obs_shapes": self.obs_shapes,
-                 "num_actions": self.env.num_actions, **self.curriculum_state()}
-        atomic_save(saved, path)
-        self.logger.save_model(path, self.current_learning_iteration)
-
-    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
-             map_location: str | None = None) -> dict | None:
-        """Restore models, optimizers, the VAE, tau and the iteration count. `load_cfg` is rsl-rl's (actor, critic,
-        optimizer, iteration) plus `vae`; None loads everything (a resume)."""
-        return self.load_state(load_checkpoint(path, map_location=map_location or self.device), str(path), load_cfg,
-                               strict)
-
-    def load_state(self, loaded: dict, source: str, load_cfg: dict | None = None,
-                   strict: bool = True) -> dict | None:
-        """`load` from a checkpoint dict already read (train.py reads it once, to check its stage or architecture)."""
-        if loaded.get("format") != self.FORMAT:
-            raise ValueError(self.format_error(source, loaded.get("format")))
-        if self.restore_state(loaded, source, load_cfg, strict):
-            self.current_learning_iteration = loaded["iter"]
-        if load_cfg is None:  # a resume, not a warm start from weights
-            self.restore_curriculum(loaded)
-        return loaded["infos"]
-
-    def format_error(self, source: str, fmt) -> str:
-        return f"{source} is not a {self.FORMAT} checkpoint (format {fmt!r})"
-
     def restore_state(self, loaded: dict, source: str, load_cfg: dict | None, strict: bool) -> bool:
         """The agents and the VAE from `checkpoint_state`'s keys; True where the saved iteration count applies."""
         load_iteration = self.alg.load(loaded, load_cfg, strict)
         if load_cfg is None or load_cfg.get("vae"):
             self.vae_trainer.load_state_dict(loaded, load_optimizer=load_cfg is None or bool(load_cfg.get("optimizer")))
         return load_iteration
-
-    # --- terrain curriculum across resumes -------------------------------------------------------------------------
-    def curriculum_state(self) -> dict:
-        """The robots' terrain levels, saved so a resumed run starts where its robots were (legged_gym redraws
-        them, and the robots climb back one level per episode)."""
-        curriculum = getattr(self.env, "curriculum", None)
-        return {} if curriculum is None else {"curriculum_levels": curriculum.levels.detach().cpu()}
-
-    def restore_curriculum(self, loaded: dict) -> None:
-        """Each env's saved level (its tile from its next episode on) when the run has as many envs as the saved one."""
-        curriculum, levels = getattr(self.env, "curriculum", None), loaded.get("curriculum_levels")
-        if curriculum is None or levels is None or not getattr(curriculum, "enabled", False):
-            return
-        if levels.numel() != curriculum.levels.numel():
-            print(f"[resume] {levels.numel()} saved terrain levels for {curriculum.levels.numel()} envs: the "
-                  "levels start afresh", flush=True)
-            return
-        levels = levels.to(curriculum.levels.device, curriculum.levels.dtype)
-        curriculum.levels = levels.clamp(0, curriculum.num_rows - 1)
-
-    # --- deploy: one home, mbc_rl/controller.py (export: mbc_rl/export.py) ----------------------------------------
-    def get_inference_policy(self, device: str | None = None):
-        raise NotImplementedError("deploy from a checkpoint: mbc_rl.controller.load_controller(path); "
-                                  "export: python -m mbc_rl.export --checkpoint PATH --out DIR")
-
-    export_policy_to_jit = export_policy_to_onnx = get_inference_policy
