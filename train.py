@@ -1,4 +1,4 @@
-"""Train the MBC agents.
+"""Train the MBC agents, or one of the paper's comparison methods (--method; mbc_rl/methods.py).
 
     python train.py --task go2_mbc --stage 1 --num-envs 4096 --device cuda:0
     python train.py --task go2_mbc --stage 1 --resume                 # latest run, latest checkpoint
@@ -8,9 +8,12 @@
     python train.py --task go2_mbc --stage 2 --resume
     python train.py --task go2_mbc --stage 2 --init-weights resources/policies/go2_mbc/stage2.pt  # go on from shipped
     torchrun --standalone --nproc_per_node=4 train.py --task go2_mbc --stage 1 --distributed   # one GPU per rank
+    python train.py --method baseline                                 # a rival: baseline, mlith, dual_history
+    python train.py --method rma --stage 1; python train.py --method rma --stage 2   # RMA's two phases
+    python train.py --method mbc_no_reg                               # an ablation's stage 2, from MBC's stage 1
 
 Runs go to <log-dir>/<experiment>/<date>_<run-name>/ (TensorBoard events, model_<k>.pt, configs); the experiment
-is go2_mbc for stage 1 and go2_mbc_stage2 for stage 2. --resume continues the chosen run in its own directory.
+is go2_mbc for stage 1 and go2_mbc_stage2 for stage 2 (another method: go2_<method>[_stage2]). --resume continues the chosen run in its own directory.
 --max-iterations counts the iterations of this call.
 --distributed (under torchrun): rank r simulates --num-envs envs on cuda:<local rank> with seed + r; the networks stay
 identical on every rank (gradients averaged); rank 0 alone writes the run directory, logs and checkpoints.
@@ -31,8 +34,11 @@ import numpy as np
 import torch
 
 from configs.overrides import apply_overrides, parse_set_args
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, load_checkpoint, new_run_dir, resolve_checkpoint
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, POLICY_FORMAT, load_checkpoint, new_run_dir, \
+    resolve_checkpoint
+from mbc_rl.methods import METHODS, get_method
 from mbc_rl.runners.multi_agent_runner import MultiAgentRunner
+from mbc_rl.runners.policy_runner import PolicyRunner
 from mbc_rl.runners.roa_runner import RoaRunner
 from mbc_rl.runners.stage1_handoff import adopt_architecture, needs_stage1, resolve_stage1_checkpoint
 
@@ -40,7 +46,10 @@ from mbc_rl.runners.stage1_handoff import adopt_architecture, needs_stage1, reso
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="go2_mbc", help="a registered task (envs.list_tasks())")
-    p.add_argument("--stage", type=int, default=1, choices=sorted(STAGES), help="training stage")
+    p.add_argument("--method", default="mbc", choices=list(METHODS), metavar="NAME",
+                   help="what to train: " + ", ".join(METHODS) + " (default mbc)")
+    p.add_argument("--stage", type=int, default=None, choices=sorted(STAGES),
+                   help="training stage; default the method's first (mbc and rma: 1, the ablations: 2)")
     p.add_argument("--num-envs", type=int, default=None, help="default: the training config's (4096)")
     p.add_argument("--device", default=None,
                    help="default: cuda (cuda:<local rank> with --distributed) if available, else cpu")
@@ -62,6 +71,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU under torchrun: one process per GPU, gradients averaged (NCCL; gloo on the CPU)")
     args = p.parse_args(argv)
+    method = get_method(args.method)
+    args.stage = method.stages[0] if args.stage is None else args.stage
+    if args.stage not in method.stages:
+        p.error(f"--method {args.method} trains --stage {' or '.join(map(str, method.stages))}, not {args.stage}"
+                + (" (its stage 1 is mbc's: python train.py --method mbc --stage 1)" if method.family == "mbc" else ""))
     world_size = int(os.getenv("WORLD_SIZE", "1"))
     if args.distributed and "LOCAL_RANK" not in os.environ:
         p.error("--distributed runs under torchrun: torchrun --nproc_per_node=N train.py ... --distributed")
@@ -148,6 +162,18 @@ def start_stage2(args: argparse.Namespace, cfg, train_dict: dict, loaded: dict |
         raise SystemExit(f"[train] {error}") from None
 
 
+def start_policy(args: argparse.Namespace, cfg, train_dict: dict, loaded: dict | None) -> dict:
+    """A comparison method's run: from scratch, or (RMA's phase 2) from its phase 1's latest checkpoint."""
+    if loaded is not None or cfg.phase1_experiment_name is None:
+        return {}
+    try:
+        return {"init_checkpoint": resolve_stage1_checkpoint(
+            args.log_dir, cfg.phase1_experiment_name, args.stage1_checkpoint, fmt=POLICY_FORMAT,
+            train_command=f"python train.py --method {args.method} --stage 1")}
+    except (FileNotFoundError, ValueError) as error:
+        raise SystemExit(f"[train] {error}") from None
+
+
 @dataclass(frozen=True)
 class Stage:
     runner: type
@@ -168,6 +194,9 @@ STAGES: dict[int, Stage] = {
                             f"{r.gate.mode} tau {r.gate.tau}",
              summary=lambda runner: ""),
 }
+POLICY_STAGE = Stage(PolicyRunner, POLICY_FORMAT, "--init-weights takes a file of the same --method", start_policy,
+                     note=lambda r: f", from {r.initialized_from}" if r.initialized_from else "",
+                     summary=lambda runner: "")
 # weights (e.g. the shipped fp16 files) without optimizer states; the iteration count, and with it the ROA ramp and
 # the history-encoder cadence, carries on from the file's; the curriculum starts afresh
 INIT_WEIGHTS = {"actor": True, "critic": True, "vae": True, "iteration": True, "optimizer": False}
@@ -175,11 +204,13 @@ INIT_WEIGHTS = {"actor": True, "critic": True, "vae": True, "iteration": True, "
 
 def run(args: argparse.Namespace, cfg) -> Path:
     """One stage's run: stage 1, the ROA blind agent and the height-map VAE (RoaRunner); stage 2, the stage-1 blind
-    agent and a new perceptive agent (MultiAgentRunner). The stage's terrains and sensors: the task's env config."""
+    agent and a new perceptive agent (MultiAgentRunner); a comparison method's policy (PolicyRunner). The stage's
+    terrains and sensors: the task's env config, with the method's changes."""
     import envs
     from mbc_rl.distributed import from_rank0, global_rank
 
-    stage = STAGES[args.stage]
+    method = get_method(args.method)
+    stage = STAGES[args.stage] if method.family == "mbc" else POLICY_STAGE
     loaded = None
     if args.init_weights:  # the wrong stage's file fails before the env is built
         loaded = load_init_weights(args.init_weights, stage.format, args.stage, stage.other_file_fix, args.device)
@@ -187,7 +218,7 @@ def run(args: argparse.Namespace, cfg) -> Path:
     rank = global_rank()
     seed_everything(cfg.seed + rank)  # each rank its own envs and samples; the networks come from rank 0
     num_envs = args.num_envs or cfg.runner.num_envs
-    train_dict = cfg.to_rsl_rl_dict(run_name=args.run_name)
+    train_dict = {**cfg.to_rsl_rl_dict(run_name=args.run_name), "method": method.name}
     checkpoint = None
     if args.resume:
         checkpoint = resolve_checkpoint(args.log_dir, cfg.runner.experiment_name, args.checkpoint,
@@ -198,8 +229,9 @@ def run(args: argparse.Namespace, cfg) -> Path:
         log_dir = new_run_dir(args.log_dir, cfg.runner.experiment_name, args.run_name)
     runner_args = stage.start(args, cfg, train_dict, loaded)
     checkpoint, runner_args, log_dir = from_rank0((checkpoint, runner_args, log_dir))  # one run directory: rank 0's
-    env_overrides = {"seed": cfg.seed + rank, **parse_set_args(args.env_set)}
-    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=args.stage, **env_overrides)
+    env_overrides = {"seed": cfg.seed + rank, **method.env_overrides(cfg), **parse_set_args(args.env_set)}
+    env = envs.make_env(args.task, num_envs=num_envs, device=args.device, stage=method.env_stage(args.stage, cfg),
+                        **env_overrides)
     runner = stage.runner(env, train_dict, log_dir=str(log_dir), device=args.device, **runner_args)
     runner.add_git_repo_to_log(__file__)
     if checkpoint is not None:
@@ -213,7 +245,7 @@ def run(args: argparse.Namespace, cfg) -> Path:
     write_json(log_dir / f"train_cfg{tag}.json", {"args": vars(args), "train": train_dict})
     write_json(log_dir / f"env_cfg{tag}.json", dataclasses.asdict(env.cfg) if dataclasses.is_dataclass(env.cfg)
                else env.cfg)
-    say(f"[train] stage {args.stage}, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}"
+    say(f"[train] {'' if method.name == 'mbc' else f'method {method.name}, '}stage {args.stage}, task {args.task}, {num_envs} envs on {args.device}{ranks_note(runner)}"
         f"{stage.note(runner)}, logs in {log_dir}")
     runner.learn(args.max_iterations or cfg.runner.max_iterations, init_at_random_ep_len=True)
     say(f"[train] done at iteration {runner.current_learning_iteration}{stage.summary(runner)}")
@@ -222,12 +254,11 @@ def run(args: argparse.Namespace, cfg) -> Path:
 
 def main(argv: list[str] | None = None) -> Path:
     args = parse_args(argv)
-    import envs
     from mbc_rl import distributed
 
     if args.distributed:  # joined before the run directory is chosen: rank 0 names it for every rank
         distributed.init_process_group(args.device)
-    cfg = envs.get_task(args.task).train_cfg(stage=args.stage)
+    cfg = get_method(args.method).train_cfg(args.task, args.stage)
     apply_overrides(cfg, parse_set_args(args.train_set))
     log_dir = run(args, cfg)
     distributed.shutdown()

@@ -17,15 +17,18 @@ def needs_stage1(train_cfg: dict) -> bool:
     return train_cfg["blind_init"] == "pretrained" or train_cfg["gate"]["mode"] == "vae"
 
 
-def resolve_stage1_checkpoint(log_root: str | os.PathLike, experiment_name: str, given: str | None = None) -> Path:
-    """`given` (a model_<k>.pt or a run directory: its latest) or the latest stage-1 checkpoint; format checked."""
+def resolve_stage1_checkpoint(log_root: str | os.PathLike, experiment_name: str, given: str | None = None,
+                              fmt: str = CHECKPOINT_FORMAT, train_command: str = "python train.py --task go2_mbc "
+                              "--stage 1") -> Path:
+    """`given` (a model_<k>.pt or a run directory: its latest) or the latest stage-1 checkpoint; format checked
+    (`fmt`: a method's phase-1 file format; `train_command`: what writes one)."""
     if given is None:
         try:
             path = resolve_checkpoint(log_root, experiment_name)
         except FileNotFoundError:
             raise FileNotFoundError(
                 f"no stage-1 checkpoint under {Path(log_root) / experiment_name}: train stage 1 first "
-                f"(python train.py --task go2_mbc --stage 1 --log-dir {log_root}) or pass --stage1-checkpoint PATH"
+                f"({train_command} --log-dir {log_root}) or pass --stage1-checkpoint PATH"
             ) from None
     elif Path(given).is_dir():
         found = checkpoints_in(given)
@@ -36,10 +39,10 @@ def resolve_stage1_checkpoint(log_root: str | os.PathLike, experiment_name: str,
         path = Path(given)
     else:
         raise FileNotFoundError(f"--stage1-checkpoint {given}: no such file or directory")
-    fmt = load_checkpoint(path, map_location="cpu").get("format")
-    if fmt != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a stage-1 checkpoint ({CHECKPOINT_FORMAT}, got {fmt!r}); "
-                         "pass a model_<k>.pt written by `train.py --stage 1`")
+    found_fmt = load_checkpoint(path, map_location="cpu").get("format")
+    if found_fmt != fmt:
+        raise ValueError(f"{path} is not a stage-1 checkpoint ({fmt}, got {found_fmt!r}); "
+                         f"pass a model_<k>.pt written by `{train_command}`")
     return path
 
 
