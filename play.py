@@ -29,7 +29,7 @@ import torch  # noqa: E402
 
 from configs.overrides import parse_set_args  # noqa: E402
 from mbc_rl import metrics  # noqa: E402
-from mbc_rl.controller import add_controller_args, controller_from_args  # noqa: E402
+from mbc_rl.controller import MbcController, add_controller_args, controller_from_args  # noqa: E402
 from mbc_rl.rollout import STAIRS, make_protocol_env, play_terrain, rollout  # noqa: E402
 
 TERRAINS = ("stairs", "stairs_down", "discrete", "gap", "pit", "pillars", "mixed", "flat")
@@ -203,9 +203,12 @@ def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
     controller = controller_from_args(args, "play")
+    if args.percep_off_after_drop and not isinstance(controller, MbcController):
+        raise SystemExit(f"[play] --percep-off-after-drop switches MBC's perceptive agent off; {controller.source} "
+                         "has one policy (fix: drop the flag)")
     drop = args.drop_heightmap_at
-    env = make_protocol_env(args.task, args.num_envs, args.device, args.field, args.duration,
-                            drop_step=drop, overrides={"seed": args.seed, **parse_set_args(args.env_set)})
+    env = make_protocol_env(args.task, args.num_envs, args.device, args.field, args.duration, drop_step=drop,
+                            overrides={"seed": args.seed, **controller.env_overrides, **parse_set_args(args.env_set)})
     if abs(env.dt - POLICY_DT) > 1e-9:
         raise SystemExit(f"[play] the env's policy step is {env.dt} s, times were parsed at {POLICY_DT} s")
     print(f"[play] {controller.source}; {args.num_envs} robots on {args.terrain}, {args.duration} steps "

@@ -12,6 +12,8 @@ Per control step (50 Hz), for N robots at once:
 `MbcController` holds a_percep_{t-1} per robot (`begin(n)`, `reset_envs(dones)`); the stateless network part is
 `DeployController` (mbc_rl/export.py writes it as TorchScript and ONNX). Sources: a stage-2 checkpoint (both agents),
 a stage-1 checkpoint (the blind agent with a perceptive agent that outputs exactly zero) or a fresh random init.
+A comparison method's checkpoint (mbc_rl/methods.py) loads as a `PolicyController`: the same contract, its one
+policy's action applied, its state (a GRU's hidden state) fed back in place of a_percep, no VAE read-out.
 """
 
 from __future__ import annotations
@@ -27,8 +29,8 @@ from tensordict import TensorDict
 
 from configs.env import ControlCfg
 from mbc_rl.agent_obs import summed_action
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, build_actor, load_blind_agent, load_checkpoint, \
-    zero_obs
+from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, POLICY_FORMAT, build_actor, load_blind_agent, \
+    load_checkpoint, zero_obs
 from mbc_rl.modules.heightmap_vae import HeightmapVAE
 from mbc_rl.modules.mbc_policy import MbcDeployPolicy, load_mbc_policy
 from mbc_rl.obs_layout import BLIND_ACTION, BLIND_ACTION_NOW, HEIGHTMAP, HISTORY, PERCEP_ACTION, PRIV_ENV, \
@@ -42,7 +44,10 @@ DEPLOY_OUTPUTS = ("joint_targets", "actions", "a_percep")
 class DeployController(nn.Module):
     """Stateless: (proprio, proprio_history, heightmap, last_a_percep) -> (joint_targets, actions, a_percep).
 
-    Feed `a_percep` back as `last_a_percep` at the next step (zeros at an episode start)."""
+    Feed `a_percep` back as `last_a_percep` at the next step (zeros at an episode start). A comparison method's
+    policy (`MethodDeployPolicy`) has the same signature, its inputs and outputs named by the policy."""
+
+    __jit_unused_properties__ = ["input_names", "output_names"]  # export metadata, not part of the graph
 
     def __init__(self, policy: MbcDeployPolicy, control: ControlCfg) -> None:
         super().__init__()
@@ -59,6 +64,19 @@ class DeployController(nn.Module):
     def joint_targets(self, actions: torch.Tensor) -> torch.Tensor:
         """The env's own formula (LeggedEnv.step): clip, scale, offset from the default pose."""
         return self.default_joint_pos + self.action_scale * torch.clamp(actions, -self.clip_actions, self.clip_actions)
+
+    @property
+    def input_names(self) -> list[str]:
+        return list(self.policy.INPUTS)
+
+    @property
+    def output_names(self) -> list[str]:
+        return ["joint_targets", *self.policy.OUTPUTS]
+
+    @property
+    def state_dim(self) -> int:
+        """Width of what is fed back (MBC: a_percep; a comparison method: its state)."""
+        return self.policy.input_dims[-1]
 
     def dummy_inputs(self, batch: int = 1) -> tuple[torch.Tensor, ...]:
         proprio, history, heightmap, last = self.policy.get_dummy_inputs()
@@ -78,27 +96,29 @@ class ControllerStep:
     familiar: torch.Tensor
 
 
-class MbcController(nn.Module):
-    """`begin(n)`, then `act(obs)` each step and `reset_envs(dones)` after each env step."""
+class Controller(nn.Module):
+    """A deploy module and the state it feeds back per robot: `begin(n)`, then `act(obs)` each step and
+    `reset_envs(dones)` after each env step."""
 
-    def __init__(self, deploy: DeployController, vae: HeightmapVAE, tau: float, obs_shapes: dict[str, tuple],
-                 source: str) -> None:
+    tau: float | None = None  # the VAE threshold of the gate read-out (MBC only)
+
+    def __init__(self, deploy: DeployController, obs_shapes: dict[str, tuple], source: str,
+                 env_overrides: dict | None = None) -> None:
         super().__init__()
         self.deploy = deploy.eval()
-        self.vae = vae.freeze()
-        self.tau = float(tau)
         self.obs_shapes = {k: tuple(v) for k, v in obs_shapes.items()}
         self.source = source
-        self.last_a_percep: torch.Tensor | None = None
-        self.percep_on = True  # False: the robot applies the blind agent's action alone (an ablation, play.py)
+        self.env_overrides = dict(env_overrides or {})  # what the method changed in the env (its history length)
+        self.last_state: torch.Tensor | None = None
+        self.percep_on = True  # False: the robot applies the blind agent's action alone (an MBC ablation, play.py)
 
     @property
     def device(self) -> torch.device:
         return self.deploy.default_joint_pos.device
 
     def begin(self, num_envs: int) -> None:
-        """Start N fresh episodes: a_percep_{t-1} = 0, both agents on."""
-        self.last_a_percep = torch.zeros(num_envs, self.deploy.policy.blind.percep_action_dim, device=self.device)
+        """Start N fresh episodes: the fed-back state zero, both agents on."""
+        self.last_state = torch.zeros(num_envs, self.deploy.state_dim, device=self.device)
         self.percep_on = True
 
     def check_obs(self, obs: TensorDict) -> None:
@@ -109,26 +129,55 @@ class MbcController(nn.Module):
                 raise ValueError(f"observation '{key}' is {got} but the controller ({self.source}) expects {want}: "
                                  "evaluate with the env settings it was trained with")
 
+    def run_deploy(self, obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(joint_targets, actions, state) of the deploy module on this step's observation and the last state."""
+        if self.last_state is None or self.last_state.shape[0] != obs.batch_size[0]:
+            self.begin(obs.batch_size[0])
+        return self.deploy(obs[PROPRIO], obs[HISTORY], obs[HEIGHTMAP], self.last_state)
+
+    def reset_envs(self, dones: torch.Tensor) -> None:
+        """Episodes that ended start again with a zero state."""
+        if self.last_state is not None:
+            self.last_state = torch.where(dones.view(-1, 1).bool(), 0.0, self.last_state)
+
+
+class MbcController(Controller):
+    """Both agents; the fed-back state is a_percep_{t-1} (`last_a_percep`)."""
+
+    def __init__(self, deploy: DeployController, vae: HeightmapVAE, tau: float, obs_shapes: dict[str, tuple],
+                 source: str) -> None:
+        super().__init__(deploy, obs_shapes, source)
+        self.vae = vae.freeze()
+        self.tau = float(tau)
+
+    @property
+    def last_a_percep(self) -> torch.Tensor | None:
+        return self.last_state
+
     @torch.no_grad()
     def act(self, obs: TensorDict) -> ControllerStep:
-        if self.last_a_percep is None or self.last_a_percep.shape[0] != obs.batch_size[0]:
-            self.begin(obs.batch_size[0])
-        heightmap = obs[HEIGHTMAP]
-        targets, actions, a_percep = self.deploy(obs[PROPRIO], obs[HISTORY], heightmap, self.last_a_percep)
+        targets, actions, a_percep = self.run_deploy(obs)
         a_blind = actions - a_percep
         if not self.percep_on:  # the perceptive agent switched off: the blind agent sees and applies a_percep = 0
             a_percep = torch.zeros_like(a_percep)
             actions = summed_action(a_blind, a_percep)
             targets = self.deploy.joint_targets(actions)
-        self.last_a_percep = a_percep
-        errors = self.vae.reconstruction_error(heightmap)
+        self.last_state = a_percep
+        errors = self.vae.reconstruction_error(obs[HEIGHTMAP])
         return ControllerStep(actions=actions, a_blind=a_blind, a_percep=a_percep, joint_targets=targets,
                               recon_error=errors, familiar=errors <= self.tau)
 
-    def reset_envs(self, dones: torch.Tensor) -> None:
-        """Episodes that ended start again with a_percep_{t-1} = 0."""
-        if self.last_a_percep is not None:
-            self.last_a_percep = torch.where(dones.view(-1, 1).bool(), 0.0, self.last_a_percep)
+
+class PolicyController(Controller):
+    """A comparison method's one policy: its action is all of the action (recorded as a_blind, a_percep zero); no
+    VAE, so no gate read-out (E = 0, never familiar)."""
+
+    @torch.no_grad()
+    def act(self, obs: TensorDict) -> ControllerStep:
+        targets, actions, self.last_state = self.run_deploy(obs)
+        none = torch.zeros(actions.shape[0], device=actions.device)
+        return ControllerStep(actions=actions, a_blind=actions, a_percep=torch.zeros_like(actions),
+                              joint_targets=targets, recon_error=none, familiar=none.bool())
 
 
 # --- construction ---------------------------------------------------------------------------------------------------
@@ -188,8 +237,23 @@ def random_controller(obs_shapes: dict[str, tuple] | None = None, device: str | 
     return MbcController(deploy, vae, cfg.blind.vae.tau_paper, obs_shapes, source=f"random init (seed {seed})")
 
 
-def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu", task: str = "go2_mbc") -> MbcController:
-    """From a stage-2 checkpoint (both agents) or a stage-1 checkpoint (blind agent, a_percep = 0 exactly)."""
+def load_policy_controller(state: dict, path: str | os.PathLike, device: torch.device,
+                           control: ControlCfg) -> PolicyController:
+    """A comparison method's checkpoint: its actor on its deploy path (RMA: the adaptation module's)."""
+    cfg = state["train_cfg"]
+    if cfg["algorithm"].get("history_encoder_interval") == 0:  # a phase-1 file: the adaptation module is untrained
+        raise ValueError(f"{path} is {cfg['method']}'s phase 1 (privileged encoder): deploy its phase 2 "
+                         f"(fix: python train.py --method {cfg['method']} --stage 2)")
+    actor = _build_actor(cfg, zero_obs(state["obs_shapes"], device), state["num_actions"], device)
+    actor.load_state_dict(state["actor_state_dict"])
+    deploy = DeployController(actor.as_jit().to(device).eval(), control).to(device)
+    source = f"{cfg['method']} checkpoint {path} (iteration {state['iter']})"
+    return PolicyController(deploy, state["obs_shapes"], source, env_overrides=cfg.get("env_overrides"))
+
+
+def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu", task: str = "go2_mbc") -> Controller:
+    """From a stage-2 checkpoint (both agents), a stage-1 checkpoint (blind agent, a_percep = 0 exactly) or a
+    comparison method's checkpoint."""
     device = torch.device(device)
     state = load_checkpoint(path, map_location=device)
     fmt = state.get("format")
@@ -198,6 +262,8 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
         policy = load_mbc_policy(path, device)
         tau = state["tau"] if state.get("tau") is not None else state["vae_tau"]
         source = f"stage-2 checkpoint {path} (iteration {state['iter']})"
+    elif fmt == POLICY_FORMAT:
+        return load_policy_controller(state, path, device, control)
     elif fmt == CHECKPOINT_FORMAT:
         from configs.train import train_cfg
 
@@ -210,7 +276,7 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
         source = f"stage-1 checkpoint {path} (iteration {state['iter']}; blind agent only)"
     else:
         raise ValueError(f"{path}: not an mbc checkpoint (format {fmt!r}; expected {MULTI_AGENT_FORMAT} from "
-                         f"train.py --stage 2 or {CHECKPOINT_FORMAT} from --stage 1)")
+                         f"train.py --stage 2, {CHECKPOINT_FORMAT} from --stage 1 or {POLICY_FORMAT} from --method)")
     if tau is None:
         raise ValueError(f"{path} has no VAE threshold tau")
     vae = HeightmapVAE.from_state(state, device)
@@ -276,7 +342,7 @@ def add_controller_args(parser) -> None:
     parser.add_argument("--log-dir", default="logs")
 
 
-def controller_from_args(args, tag: str) -> MbcController:
+def controller_from_args(args, tag: str) -> Controller:
     """The controller the arguments name (default: the shipped policy); a clear exit when there is none."""
     if torch.device(args.device).type == "cpu":
         torch.set_num_threads(1)  # torch's threads contend with Warp's CPU kernels: 1 thread is ~2.5x faster here

@@ -2,6 +2,7 @@
 
     python -m mbc_rl.eval --protocol tough [--checkpoint PATH | --run NAME | --random-init] [--device cuda]
     python -m mbc_rl.eval --protocol perception-failure [--num-envs 1048] [--steps 1000] [--out out/eval]
+    python -m mbc_rl.eval --protocol perception-failure --methods all [--checkpoints rma=PATH ...]   # the comparison
 
 tough ("Success Rates in Tough Terrains"): gap 0.35 .. 0.65 m, pit 0.30 .. 0.55 m, pillars (0.4, 1.6) .. (0.7, 1.3);
 `--trials` (4) trials of `--envs-per-trial` (100) robots, all run at once (robot i is in trial i % trials); the
@@ -14,6 +15,11 @@ perception-failure (the comparison table): height map zero from the first step, 
 (1048) robots, `--steps` (1000); stairs width 0.31 m, height 0.13 m, up and down; discrete, max height 0.15 m.
 Failure: roll or pitch > 1.3, stuck (< 0.1 m of x progress over 2 s), or a simulator reset (mbc_rl/metrics.py).
 Success: no failure in the run. MXD: mean x displacement up to each robot's first failure (20 m is the best).
+
+--methods (all, or names from mbc_rl/methods.py): the perception-failure protocol for each method with a checkpoint
+(--checkpoints NAME=PATH, else resources/policies/<method>/, mbc: go2_mbc/stage2.pt), one row each beside the paper's
+row, "not trained" where none is found: methods_perception_failure.md / .json in --out (scripts/write_results.py
+--methods-table takes the .md).
 """
 
 from __future__ import annotations
@@ -31,7 +37,8 @@ import torch
 from configs import terrain as layouts
 from configs.overrides import parse_set_args
 from mbc_rl import metrics
-from mbc_rl.controller import MbcController, add_controller_args, controller_from_args
+from mbc_rl.controller import Controller, add_controller_args, controller_from_args, load_controller
+from mbc_rl.methods import METHODS, get_method
 from mbc_rl.rollout import COMMAND_X, make_protocol_env, rollout
 
 CLEARANCE = 0.4  # m past an obstacle's far edge: Go2's hips sit 0.19 m from the base centre, so all feet are across
@@ -63,7 +70,7 @@ FAILURE_LAYOUTS = {
 class EvalSetup:
     task: str
     device: str
-    controller: MbcController
+    controller: Controller
     overrides: dict
 
 
@@ -177,6 +184,90 @@ def perception_failure_markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+# --- the comparison: every method under perception failure ----------------------------------------------------------
+def method_checkpoints(names: list[str], given: dict[str, str]) -> dict[str, Path | None]:
+    """Each method's checkpoint: --checkpoints NAME=PATH, else its shipped file, else None (not trained)."""
+    unknown = sorted(set(given) - set(METHODS))
+    if unknown:
+        raise SystemExit(f"[eval] --checkpoints names unknown methods {unknown}; valid: {', '.join(METHODS)}")
+    out = {}
+    for name in names:
+        path = Path(given[name]) if name in given else get_method(name).shipped_checkpoint()
+        if name in given and not path.is_file():
+            raise SystemExit(f"[eval] --checkpoints {name}={path}: no such file")
+        out[name] = path if path.is_file() else None
+    return out
+
+
+def run_methods(names: list[str], checkpoints: dict[str, Path | None], task: str, device: str, overrides: dict,
+                num_envs: int, steps: int) -> dict:
+    """The perception-failure protocol per trained method (its env changes applied), None for the others."""
+    rows = {}
+    for name in names:
+        path = checkpoints[name]
+        if path is None:
+            rows[name] = {"checkpoint": None, "paper_row": get_method(name).paper_row}
+            print(f"[eval] {name}: not trained (no checkpoint)", flush=True)
+            continue
+        controller = load_controller(path, device, task)
+        setup = EvalSetup(task, device, controller, {**controller.env_overrides, **overrides})
+        print(f"[eval] {name}: {controller.source}", flush=True)
+        result = run_perception_failure(setup, num_envs, steps)
+        rows[name] = {"checkpoint": str(path), "paper_row": get_method(name).paper_row, "ours": result["ours"],
+                      "layouts": result["layouts"], "controller": controller.source}
+    return {"protocol": "perception-failure", "num_envs": num_envs, "steps": steps, "methods": rows,
+            "paper": {k: dict(zip(COMPARISON_COLUMNS, v)) for k, v in PAPER_COMPARISON.items()}}
+
+
+def methods_markdown(result: dict) -> str:
+    """The paper's comparison table, one row per method: ours (paper's) in every cell; "not trained" for ours
+    where the method has no checkpoint, "-" for the paper where it has no row."""
+    units = ("%", "%", "%", "m", "m")
+    cell = lambda v, unit: "-" if v is None else (f"{v:.0f} %" if unit == "%" else f"{v:.2f}")  # noqa: E731
+    lines = ["| Method | paper row | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 7 + "|"]
+    for name, row in result["methods"].items():
+        paper = PAPER_COMPARISON.get(row["paper_row"], (None,) * 5)
+        ours = [row["ours"][c] for c in COMPARISON_COLUMNS] if row["checkpoint"] else [None] * 5
+        cells = [f"{'not trained' if o is None else cell(o, u)} ({cell(p, u)})" for o, p, u in zip(ours, paper, units)]
+        lines.append(f"| `{name}` | {row['paper_row'] or '-'} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
+    if args.protocol != "perception-failure":
+        raise SystemExit("[eval] --methods runs the comparison table's protocol (fix: --protocol perception-failure)")
+    if args.checkpoint or args.run or args.random_init:
+        raise SystemExit("[eval] --methods finds each method's checkpoint: name them with --checkpoints NAME=PATH "
+                         "instead of --checkpoint / --run / --random-init")
+    names = list(METHODS) if args.methods == "all" else [n.strip() for n in args.methods.split(",")]
+    try:
+        [get_method(n) for n in names]
+    except ValueError as error:
+        raise SystemExit(f"[eval] --methods: {error}") from None
+    given = parse_set_args(args.checkpoints)
+    if torch.device(args.device).type == "cpu":
+        torch.set_num_threads(1)  # torch's threads contend with Warp's CPU kernels (as controller_from_args)
+    start = time.time()
+    overrides = {"seed": args.seed, **parse_set_args(args.env_set)}
+    result = run_methods(names, method_checkpoints(names, given), args.task, args.device, overrides, args.num_envs,
+                         args.steps or 1000)
+    command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
+    result.update(device=args.device, seed=args.seed, seconds=time.time() - start, command=command)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = out / "methods_perception_failure"
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
+    table = methods_markdown(result)
+    stem.with_suffix(".md").write_text(
+        "# The comparison methods under perception failure (the paper's comparison table)\n\n"
+        f"Each cell: ours (the paper's). {result['num_envs']} robots per layout, {result['steps']} steps, "
+        f"{args.device}, seed {args.seed}, {result['seconds']:.0f} s; the methods: docs/DESIGN.md, \"The comparison "
+        f"methods\".\n\n{table}\n\n    {command}\n")
+    print(table, flush=True)
+    print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
+    return result
+
+
 # --- command line ---------------------------------------------------------------------------------------------------
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
@@ -192,14 +283,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="env seed (terrain, randomization, noise)")
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE",
                    help="env config override, e.g. --set heightmap_noise.enabled=False (repeatable)")
+    p.add_argument("--methods", default=None, metavar="all|NAME,NAME",
+                   help="perception-failure: the comparison table of these methods (" + ", ".join(METHODS) + ")")
+    p.add_argument("--checkpoints", nargs="*", default=[], metavar="NAME=PATH",
+                   help="with --methods: a method's checkpoint (default resources/policies/<method>/)")
     return p.parse_args(argv)
 
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
+    if args.methods is not None:
+        return main_methods(args, argv)
     controller = controller_from_args(args, "eval")
-    setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **parse_set_args(args.env_set)})
+    setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **controller.env_overrides,
+                                                           **parse_set_args(args.env_set)})
     print(f"[eval] {args.protocol} with {controller.source} on {args.device}", flush=True)
     start = time.time()
     if args.protocol == "tough":

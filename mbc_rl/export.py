@@ -14,6 +14,9 @@ Writes in --out:
                    its constants, the PD law, physics step, decimation and delay, the observation clip and terms, the
                    heading-controller command, the height-map grid and noise, tau; `read_metadata` checks it.
 The checkpoint play.py and the eval load by default is shipped by scripts/ship_policy.py, not by this module.
+A comparison method's checkpoint (train.py --method) exports the same way: the same inputs and outputs except the
+fed-back pair, last_state -> state (a GRU's hidden state [N, 256]; a feed-forward policy's one unused zero), and
+no tau.
 """
 
 from __future__ import annotations
@@ -27,26 +30,26 @@ from pathlib import Path
 import torch
 
 from configs.env import JOINT_NAMES
-from mbc_rl.controller import DEPLOY_INPUTS, DEPLOY_OUTPUTS, DeployController, MbcController, load_controller, \
-    random_controller
+from configs.overrides import apply_overrides
+from mbc_rl.controller import Controller, DeployController, load_controller, random_controller
 
 ONNX_OPSET = 18
 
 
-def _cpu_module(controller: MbcController) -> DeployController:
+def _cpu_module(controller: Controller) -> DeployController:
     import copy
 
     return copy.deepcopy(controller.deploy).to("cpu").eval()
 
 
-def export_torchscript(controller: MbcController, path: str | Path) -> Path:
+def export_torchscript(controller: Controller, path: str | Path) -> Path:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)  # torch 2.13 deprecates TorchScript; robots still run it
         torch.jit.script(_cpu_module(controller)).save(str(path))
     return Path(path)
 
 
-def export_onnx(controller: MbcController, path: str | Path) -> Path:
+def export_onnx(controller: Controller, path: str | Path) -> Path:
     module = _cpu_module(controller)
     # the exporter warns about torchvision ops and tree-spec internals that this network does not use
     logging.getLogger("torch.onnx._internal.exporter._registration").setLevel(logging.ERROR)
@@ -58,9 +61,9 @@ def export_onnx(controller: MbcController, path: str | Path) -> Path:
 
 def _onnx_export(module: DeployController, path: str | Path) -> None:
     batch = torch.export.Dim("batch", min=1)
-    torch.onnx.export(module, module.dummy_inputs(batch=2), str(path), input_names=list(DEPLOY_INPUTS),
-                      output_names=list(DEPLOY_OUTPUTS), opset_version=ONNX_OPSET,
-                      dynamic_shapes={name: {0: batch} for name in DEPLOY_INPUTS}, external_data=False,
+    torch.onnx.export(module, module.dummy_inputs(batch=2), str(path), input_names=module.input_names,
+                      output_names=module.output_names, opset_version=ONNX_OPSET,
+                      dynamic_shapes=tuple({0: batch} for _ in module.input_names), external_data=False,
                       verbose=False)  # weights inside the .onnx: one file to deploy
 
 
@@ -69,19 +72,28 @@ OUTPUT_MEANING = {
     "actions": "the summed action a_blind + a_percep, unclipped; the next proprio's last-action slot takes "
                "clip(actions, -clip_actions, clip_actions)",
     "a_percep": "the perceptive agent's action; feed back as last_a_percep at the next step",
+    "state": "the policy's state (a GRU's hidden state; a feed-forward policy's one zero); feed back as last_state "
+             "at the next step",
 }
+FEEDBACK_LAYOUT = {  # the fed-back input, by its name
+    "last_a_percep": "the a_percep output of the previous step; zeros at an episode start",
+    "last_state": "the state output of the previous step; zeros at an episode start",
+}
+JOINT_OUTPUTS = ("joint_targets", "actions", "a_percep")  # one value per joint
 METADATA_FORMAT = "mbc-controller"
 METADATA_VERSION = 2  # 2: physics step, delay, observation clip, PD law, command and base_z rules (issue #27)
 
 
-def metadata(controller: MbcController, task: str = "go2_mbc") -> dict:
+def metadata(controller: Controller, task: str = "go2_mbc") -> dict:
     """Everything a robot-side runner (or mbc_rl.sim2sim) needs besides the network file and the MJCF."""
     import envs
 
-    cfg = envs.make_env_cfg(task)
+    cfg = apply_overrides(envs.make_env_cfg(task), controller.env_overrides)  # a method's own history length
     d = controller.deploy
     dims = {k: list(controller.obs_shapes[k]) for k in ("proprio", "proprio_history", "heightmap")}
-    dims["last_a_percep"] = [d.policy.blind.percep_action_dim]
+    feedback_in, feedback_out = d.input_names[-1], d.output_names[-1]
+    dims[feedback_in] = [d.state_dim]
+    widths = {name: dims[feedback_in][0] if name == feedback_out else len(JOINT_NAMES) for name in d.output_names}
     hm, noise, sc, ctl = cfg.heightmap, cfg.heightmap_noise, cfg.obs.scales, cfg.control
     nx, ny = (int(round((hi - lo) / hm.spacing)) + 1 for lo, hi in (hm.x_range, hm.y_range))
     clip = d.clip_actions
@@ -89,8 +101,8 @@ def metadata(controller: MbcController, task: str = "go2_mbc") -> dict:
         "format": METADATA_FORMAT,
         "version": METADATA_VERSION,
         "source": controller.source,
-        "inputs": {name: {"shape": ["N", *dims[name]]} for name in DEPLOY_INPUTS},
-        "outputs": {name: {"shape": ["N", len(JOINT_NAMES)], "meaning": OUTPUT_MEANING[name]} for name in DEPLOY_OUTPUTS},
+        "inputs": {name: {"shape": ["N", *dims[name]]} for name in d.input_names},
+        "outputs": {name: {"shape": ["N", widths[name]], "meaning": OUTPUT_MEANING[name]} for name in d.output_names},
         "layouts": {
             "proprio": "base angular velocity (base frame) x0.25 (3), projected gravity (3), command (v_x x2, v_y x2, "
                        "yaw rate x0.25) (3), joint position - default (12), joint velocity x0.05 (12), last action "
@@ -99,7 +111,7 @@ def metadata(controller: MbcController, task: str = "go2_mbc") -> dict:
             "heightmap": f"clip(base_z - ground_z - {hm.nominal_height}, -{hm.clip}, {hm.clip}) m on a yaw-aligned "
                          f"grid x {list(hm.x_range)} (forward, slow axis) by y {list(hm.y_range)}, spacing "
                          f"{hm.spacing} m, row-major; all zeros when perception is down",
-            "last_a_percep": "the a_percep output of the previous step; zeros at an episode start",
+            feedback_in: FEEDBACK_LAYOUT[feedback_in],
         },
         # each proprio term in order: what it is, the scale it is multiplied by, and where it comes from
         "proprio_terms": [
@@ -203,7 +215,7 @@ def validate_metadata(meta: dict, where: str = "controller.json") -> dict:
             raise bad(field, "is missing")
     joints = len(meta["joint_order"])
     sizes = {"default_joint_pos": len(meta["default_joint_pos"]), "pd.torque_limits": len(meta["pd"]["torque_limits"]),
-             **{f"outputs.{k}": v["shape"][-1] for k, v in meta["outputs"].items()}}
+             **{f"outputs.{k}": v["shape"][-1] for k, v in meta["outputs"].items() if k in JOINT_OUTPUTS}}
     for field, size in sizes.items():
         if size != joints:
             raise bad(field, f"has {size} entries but joint_order has {joints}")
@@ -222,7 +234,7 @@ def validate_metadata(meta: dict, where: str = "controller.json") -> dict:
     return meta
 
 
-def export_all(controller: MbcController, out: str | Path, task: str = "go2_mbc") -> dict[str, Path]:
+def export_all(controller: Controller, out: str | Path, task: str = "go2_mbc") -> dict[str, Path]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = {"torchscript": export_torchscript(controller, out / "controller.pt"),

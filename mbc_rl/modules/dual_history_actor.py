@@ -14,7 +14,6 @@ from __future__ import annotations
 import copy
 
 import torch
-import torch.nn as nn
 from tensordict import TensorDict
 
 from mbc_rl.modules.deploy_policy import Deployable, MethodDeployPolicy
@@ -23,10 +22,10 @@ from mbc_rl.obs_layout import HEIGHTMAP, HISTORY, PROPRIO, PROPRIO_DIM
 from rsl_rl.models import MLPModel
 
 
-def dual_history_latent(history: torch.Tensor, heightmap: torch.Tensor, long_encoder: nn.Module,
+def dual_history_latent(history: torch.Tensor, long_latent: torch.Tensor, heightmap: torch.Tensor,
                         short_dim: int) -> torch.Tensor:
     """[short history, long-history latent, height map]: one function for training and the export."""
-    return torch.cat([history[:, -short_dim:], long_encoder(history), heightmap], dim=-1)
+    return torch.cat([history[:, -short_dim:], long_latent, heightmap], dim=-1)
 
 
 class DualHistoryDeployPolicy(MethodDeployPolicy):
@@ -38,7 +37,7 @@ class DualHistoryDeployPolicy(MethodDeployPolicy):
         self.short_dim = actor.short_dim
 
     def act(self, proprio: torch.Tensor, proprio_history: torch.Tensor, heightmap: torch.Tensor) -> torch.Tensor:
-        latent = dual_history_latent(proprio_history, heightmap, self.long_encoder, self.short_dim)
+        latent = dual_history_latent(proprio_history, self.long_encoder(proprio_history), heightmap, self.short_dim)
         return self.deterministic_output(self.mlp(latent))
 
 
@@ -75,7 +74,8 @@ class DualHistoryActor(Deployable, MLPModel):
         return self.short_dim + self.long_latent_dim + self.heightmap_dim
 
     def get_latent(self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state=None) -> torch.Tensor:
-        return dual_history_latent(obs[HISTORY], obs[HEIGHTMAP], self.long_encoder, self.short_dim)
+        history = obs[HISTORY]
+        return dual_history_latent(history, self.long_encoder(history), obs[HEIGHTMAP], self.short_dim)
 
     @torch.no_grad()
     def deploy_forward(self, obs: TensorDict) -> torch.Tensor:
