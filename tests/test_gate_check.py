@@ -1,0 +1,22 @@
+"""scripts/gate_check.py: the shipped VAE's familiarity test per terrain type, clean and noisy maps."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from scripts.gate_check import gate_check  # noqa: E402
+
+
+def test_gate_check_reads_every_type_and_tells_gaps_from_stairs(one_thread):
+    out = gate_check("resources/policies/go2_mbc/stage2.pt", maps=64)
+    assert out["tau"] == pytest.approx(0.0161, abs=1e-4)
+    types = out["types"]
+    assert set(types) >= {"stairs_up", "gap", "pillars"} and types["stairs_up"]["stage1_type"]
+    for name in ("clean", "noisy"):
+        assert types["stairs_up"][name]["familiar"] >= 0.9  # the VAE trained on stairs: familiar
+        assert types["gap"][name]["familiar"] <= 0.5  # a 1 m deep gap in view is not
+    assert types["flat"]["clean"]["E_median"] < types["flat"]["noisy"]["E_median"]  # noise alone raises E
