@@ -95,8 +95,17 @@ def rise_section(plays: list[dict]) -> list[str]:
     return lines + [""] + [f"    {p.get('command', '(no command)')}" for p in plays] + [""]
 
 
+def included_page(path: Path, what: str, fix: str) -> list[str]:
+    """Another tool's Markdown page as a section of RESULTS.md: its '# ' title one level down."""
+    if not path.is_file():
+        raise SystemExit(f"[results] no {what} at {path} (fix: {fix})")
+    table = path.read_text().splitlines()
+    return ["#" + table[0], *table[1:], ""] if table and table[0].startswith("# ") else table
+
+
 def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out: Path,
-                  manifest_path: Path = MANIFEST, rise_dirs: list[Path] = (), sim2sim: Path | None = None) -> str:
+                  manifest_path: Path = MANIFEST, rise_dirs: list[Path] = (), sim2sim: Path | None = None,
+                  methods_table: Path | None = None) -> str:
     manifest = read_json(manifest_path, "manifest")
     tough = read_json(eval_dir / "eval_tough.json", "tough evaluation")
     failure = read_json(eval_dir / "eval_perception_failure.json", "perception-failure evaluation")
@@ -126,12 +135,11 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                              "--terrain stairs --stair-rise M --drop-heightmap-at 5s --out DIR)")
     if rises:
         lines += rise_section(rises)
-    if sim2sim is not None:  # mbc_rl.sim2sim.table's page, one level down: the exported controller in C MuJoCo
-        if not sim2sim.is_file():
-            raise SystemExit(f"[results] no sim-to-sim table at {sim2sim} (fix: python -m mbc_rl.sim2sim.table ... --out "
-                             f"{sim2sim})")
-        table = sim2sim.read_text().splitlines()
-        lines += ["#" + table[0], *table[1:], ""] if table and table[0].startswith("# ") else table
+    if sim2sim is not None:  # mbc_rl.sim2sim.table's page: the exported controller in C MuJoCo
+        lines += included_page(sim2sim, "sim-to-sim table", f"python -m mbc_rl.sim2sim.table ... --out {sim2sim}")
+    if methods_table is not None:  # mbc_rl.eval --methods' page: every method under perception failure
+        lines += included_page(methods_table, "methods table", "python -m mbc_rl.eval --protocol perception-failure "
+                               f"--methods all --out {methods_table.parent}")
     text = "\n".join(lines)
     out.write_text(text)
     return text
@@ -145,10 +153,13 @@ def main(argv: list[str] | None = None) -> None:
                    help="play.py --out dirs of drop plays on stairs of several risers (--stair-rise)")
     p.add_argument("--curves", nargs="*", type=Path, default=[], help="training-curve PNGs (scripts/plot_runs.py)")
     p.add_argument("--sim2sim", type=Path, default=None, help="mbc_rl.sim2sim.table's Markdown (--out), as a section")
+    p.add_argument("--methods-table", type=Path, default=None,
+                   help="mbc_rl.eval --methods' Markdown (methods_perception_failure.md), as a section")
     p.add_argument("--manifest", type=Path, default=MANIFEST)
     p.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     args = p.parse_args(argv)
-    write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises, args.sim2sim)
+    write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises, args.sim2sim,
+                  args.methods_table)
     print(f"[results] wrote {args.out}")
 
 
