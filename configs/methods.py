@@ -37,8 +37,8 @@ class GruActorCfg(HeightmapActorCfg):
     """MLith: a GRU over [o_t, h_t], then an MLP head (mbc_rl/modules/gru_actor.py)."""
 
     class_name: str = "mbc_rl.modules.gru_actor:GruActor"
-    rnn_hidden_dim: int = 256  # (ours) rsl-rl's RNNModel default; Agarwal et al.'s text gives no width
-    rnn_num_layers: int = 1  # Agarwal et al.: one GRU layer
+    rnn_hidden_dim: int = 256  # (ours) rsl-rl's RNNModel default: the papers give no width
+    rnn_num_layers: int = 1  # (ours) one GRU layer
 
 
 @dataclass

@@ -8,6 +8,7 @@ plays and the training curves, each with the command that made it (read from the
     python scripts/write_results.py --eval out/eval --play out/play_stairs out/play_discrete \\
         --curves docs/figures/stage1_training.png docs/figures/stage2_training.png
 
+--methods-table takes `mbc_rl.eval --protocol perception-failure --methods all`'s methods_perception_failure.md.
 `make results` runs all of it on the CPU for the shipped stage2.pt (POLICY=... picks another controller).
 Each play's figure is copied next to RESULTS.md (figures/results_drop_<terrain>.png); curves are linked as given.
 """
