@@ -67,7 +67,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
                    help="training config override, e.g. --train-set runner.save_interval=50 (repeatable)")
     p.add_argument("--stage1-checkpoint", default=None, metavar="PATH",
-                   help="stage 2: the stage-1 model_<k>.pt (or run directory) to start from; default: the latest")
+                   help="stage 2: the stage-1 model_<k>.pt (or run directory) to start from (rma: its phase 1's); "
+                        "default: the latest")
     p.add_argument("--distributed", action="store_true",
                    help="multi-GPU under torchrun: one process per GPU, gradients averaged (NCCL; gloo on the CPU)")
     args = p.parse_args(argv)

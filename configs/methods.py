@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 from configs.overrides import apply_overrides
 from configs.train import CriticCfg, PolicyCfg, PpoCfg, RoaCfg, RunnerCfg, Stage2Cfg
-from mbc_rl.obs_layout import BLIND_ACTOR_OBS, CRITIC_OBS, HEIGHTMAP, HISTORY, PROPRIO
+from mbc_rl.obs_layout import BLIND_ACTOR_OBS, HEIGHTMAP, HISTORY, PROPRIO
 
 BUDGET = 2 * RunnerCfg().max_iterations  # MBC's stage 1 + stage 2 iterations: every method trains this long
 
@@ -87,7 +87,7 @@ class MethodCfg:
     """One single-policy method's run (PolicyRunner): its actor, MBC's critic and PPO table, the env it trains on."""
 
     method: str
-    actor: HeightmapActorCfg
+    actor: HeightmapActorCfg | PolicyCfg  # one of the actor configs above
     actor_obs: list[str]
     algorithm: str = "mbc_rl.algorithms.ppo_base:BasePPO"
     stage: int = 1

@@ -8,8 +8,6 @@ held-out maps. Under torchrun the VAE's gradients and tau are averaged / reduced
 
 from __future__ import annotations
 
-import torch
-
 from mbc_rl.algorithms.roa_ppo import RoaPPO
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT
 from mbc_rl.distributed import broadcast_module
