@@ -23,7 +23,7 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
 
-# docs/RESULTS.md for the shipped controller: both paper protocols, the drop-at-5 s plays (both agents, blind agent alone; lower stair risers) and the exported controller in C MuJoCo (sim-to-sim), on the CPU (~25 min on 2 cores)
+# docs/RESULTS.md for the shipped controller: both paper protocols, the drop-at-5 s plays (both agents, blind agent alone; lower stair risers) the exported controller in C MuJoCo (sim-to-sim) and the comparison table of every method, on the CPU (~30 min on 2 cores)
 POLICY ?= resources/policies/go2_mbc/stage2.pt
 RES ?= out/results
 # stair risers (m) below the protocol's 0.13 m: where the climb, not the drop, sets the walking share
@@ -41,7 +41,8 @@ results: $(VENV)/.installed
 	$(PY) -m mbc_rl.sim2sim --controller $(RES)/controller --terrain stairs --mode drop --drop-heightmap-at 5s --num-robots 16 --duration 20s --out $(RES)/sim2sim/stairs_drop
 	$(PY) -m mbc_rl.sim2sim --controller $(RES)/controller --terrain flat --mode on --num-robots 16 --duration 20s --out $(RES)/sim2sim/flat_on
 	$(PY) -m mbc_rl.sim2sim.table --runs $(RES)/sim2sim --warp $(notdir $(POLICY))=$(RES)/eval/eval_perception_failure.json --out $(RES)/sim2sim_table.md > /dev/null
-	$(PY) scripts/write_results.py --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --play $(RES)/play_stairs $(RES)/play_discrete \
+	$(PY) -m mbc_rl.eval --protocol perception-failure --methods all --device cpu --num-envs 32 --out $(RES)/methods
+	$(PY) scripts/write_results.py --methods-table $(RES)/methods/methods_perception_failure.md --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --play $(RES)/play_stairs $(RES)/play_discrete \
 		$(RES)/play_stairs_blind $(RES)/play_discrete_blind --rises $(foreach rise,$(RISES),$(RES)/rise_$(rise)) $(RES)/play_stairs \
 		--curves docs/figures/stage1_training.png docs/figures/stage2_training.png --out docs/RESULTS.md
 
