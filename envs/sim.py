@@ -28,7 +28,9 @@ OVERFLOW_FIXES = {
     mjw._src.types.OverflowType.BROADPHASE: "sim.nconmax",
     mjw._src.types.OverflowType.NARROWPHASE: "sim.nconmax",
     mjw._src.types.OverflowType.CCD: "sim.nconmax",
-    mjw._src.types.OverflowType.HFIELD: "terrain.horizontal_scale (coarser) or smaller robot collision geoms",
+    # on 0.02 m cells a fallen robot's base box lying on the ground meets > 50 prisms: the first 50 hold it up
+    mjw._src.types.OverflowType.HFIELD: "none needed for fallen robots (their base box lies on > 50 hfield prisms); "
+                                        "else terrain.horizontal_scale (coarser) or smaller robot collision geoms",
     mjw._src.types.OverflowType.NJMAX_NNZ: "sim.njmax",
 }
 
