@@ -184,15 +184,16 @@ def plot(traj, drop: int | None, robot: int, path: Path, title: str) -> None:
 
 def make_video(env, traj, args, out: Path) -> str:
     """play.mp4, or the reason there is none (no GL, no imageio) as a message."""
-    from mbc_rl.render import render_frames, write_mp4
+    from mbc_rl.render import picture_model, render_frames, write_mp4
 
     if args.no_video:
         return "skipped (--no-video)"
     width, height = (int(v) for v in args.video_size.lower().split("x"))
     stride = max(1, int(round(1.0 / (args.video_fps * traj.dt))))
     try:
-        frames = render_frames(env.mj_model, traj.qpos.cpu().numpy(), traj.perception[:, args.video_env].cpu().numpy(),
-                               stride, width, height)
+        qpos = traj.qpos.cpu().numpy()
+        model = picture_model(env.cfg.sim.xml, env.terrain, qpos)
+        frames = render_frames(model, qpos, traj.perception[:, args.video_env].cpu().numpy(), stride, width, height)
         write_mp4(str(out / "play.mp4"), frames, fps=1.0 / (stride * traj.dt))
     except (RuntimeError, ImportError) as error:
         return f"no MP4: {error}"

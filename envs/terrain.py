@@ -271,22 +271,33 @@ class Terrain:
         h00, h10, h01, h11 = H[i, j], H[i + 1, j], H[i, j + 1], H[i + 1, j + 1]
         return np.where(fu >= fv, h00 + fu * (h10 - h00) + fv * (h11 - h10), h00 + fv * (h01 - h00) + fu * (h11 - h01))
 
-    def add_to_spec(self, spec: mujoco.MjSpec, name: str = "terrain") -> None:
-        """Add the ground as a static geom `name` (a plane, or one hfield asset also called `name`)."""
+    def add_to_spec(self, spec: mujoco.MjSpec, name: str = "terrain",
+                    window: tuple[float, float, float, float] | None = None) -> None:
+        """Add the ground as a static geom `name` (a plane, or one hfield asset also called `name`); `window`
+        (x0, x1, y0, y1) in world metres keeps only the samples inside it (a picture's model: a software renderer
+        draws every cell of a 0.02 m grid each frame)."""
         common = dict(name=name, contype=1, conaffinity=1, group=0, friction=[self.cfg.friction, 0.005, 0.0001],
                       rgba=[0.55, 0.6, 0.65, 1.0])
         if self.is_plane:
             spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], **common)
             return
-        nx, ny = self.heights.shape
-        lo, hi = float(self.heights.min()), float(self.heights.max())
+        heights, origin = self.heights, self.origin_xy
+        if window is not None:
+            hs, (nx, ny) = self.horizontal_scale, self.heights.shape
+            i0, j0 = (max(0, int(np.floor((w - o) / hs))) for w, o in zip(window[0::2], origin))
+            i1, j1 = (min(n, int(np.ceil((w - o) / hs)) + 1) for w, o, n in zip(window[1::2], origin, (nx, ny)))
+            if i1 - i0 < 2 or j1 - j0 < 2:
+                raise ValueError(f"terrain window {window} holds fewer than 2 x 2 samples of the grid")
+            heights, origin = heights[i0:i1, j0:j1], origin + np.array([i0, j0]) * hs
+        nx, ny = heights.shape
+        lo, hi = float(heights.min()), float(heights.max())
         z_range = hi - lo if hi - lo > 1e-6 else 1e-3  # MuJoCo needs a positive elevation size
         # MuJoCo rows run along y, columns along x; data in [0, 1] is scaled by size[2]
-        data = ((self.heights.T - lo) / z_range).astype(np.float32)
+        data = ((heights.T - lo) / z_range).astype(np.float32)
         rx, ry = (nx - 1) * self.horizontal_scale / 2, (ny - 1) * self.horizontal_scale / 2
         spec.add_hfield(name=name, nrow=ny, ncol=nx, size=[rx, ry, z_range, self.cfg.base_thickness], userdata=data.ravel())
         spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=name,
-                                pos=[self.origin_xy[0] + rx, self.origin_xy[1] + ry, lo], **common)
+                                pos=[origin[0] + rx, origin[1] + ry, lo], **common)
 
 
 class TerrainCurriculum:

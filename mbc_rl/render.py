@@ -4,7 +4,8 @@ Rendering runs after the rollout on the CPU `env.mj_model`, from the recorded wo
 tracking camera `track`. Headless GL: `choose_gl_backend()` (call it before mujoco is imported) picks OSMesa when
 libOSMesa is installed, else EGL when libEGL is, else neither (MUJOCO_GL=disable: play still runs, without a video),
 unless MUJOCO_GL is already set or a display exists. Shadows are off: with a
-terrain hfield of ~1.4 M cells they cost 4x per frame in a software renderer (1.1 s vs 0.3 s at 320 x 240).
+terrain hfield of ~1.4 M cells they cost 4x per frame in a software renderer (1.1 s vs 0.3 s at 320 x 240); and the
+video's model holds only the ground around the recorded robot (`picture_model`).
 """
 
 from __future__ import annotations
@@ -33,6 +34,17 @@ def choose_gl_backend() -> str:
 
 def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def picture_model(xml: str, terrain, qpos: np.ndarray, margin: float = 4.0):
+    """The robot over only the ground its recorded base path [T, >=2] crosses, plus `margin` metres: the renderer
+    draws every hfield cell each frame, and the full 0.02 m grid made a 10 s video take minutes on the CPU."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(xml)
+    (x0, y0), (x1, y1) = qpos[:, :2].min(axis=0), qpos[:, :2].max(axis=0)
+    terrain.add_to_spec(spec, window=(x0 - margin, x1 + margin, y0 - margin, y1 + margin))
+    return spec.compile()
 
 
 def render_frames(model, qpos: np.ndarray, perception: np.ndarray, stride: int, width: int = 320,

@@ -386,3 +386,24 @@ def test_cli_picture(tmp_path):
 def test_shipped_picture_is_small():
     path = os.path.join(os.path.dirname(__file__), "..", "docs", "terrain_stage2.png")
     assert 10_000 < os.path.getsize(path) < 300_000
+
+
+def test_a_windowed_hfield_is_the_same_ground_inside_the_window():
+    """The video's model keeps only the ground around the robot: inside the window, MuJoCo's heights are unchanged."""
+    t = Terrain(small(tc.stairs(height=0.13), num_rows=2))
+    models = []
+    for window in (None, (3.0, 9.0, 2.5, 6.5)):
+        spec = mujoco.MjSpec()
+        t.add_to_spec(spec, window=window)
+        m = spec.compile()
+        d = mujoco.MjData(m)
+        mujoco.mj_forward(m, d)
+        models.append((m, d))
+    assert models[1][0].hfield_data.size < models[0][0].hfield_data.size / 2
+    geomid = np.zeros(1, dtype=np.int32)
+    for x, y in np.random.default_rng(0).uniform([3.5, 3.0], [8.5, 6.0], (50, 2)) + 0.0013:
+        z = [50.0 - mujoco.mj_ray(m, d, np.array([x, y, 50.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+             for m, d in models]
+        assert z[0] == pytest.approx(z[1], abs=1e-5)
+    with pytest.raises(ValueError, match="fewer than 2 x 2 samples"):
+        t.add_to_spec(mujoco.MjSpec(), window=(100.0, 101.0, 100.0, 101.0))
