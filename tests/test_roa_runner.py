@@ -220,7 +220,7 @@ def test_exported_policy_file_equals_eager(trained_run, tmp_path):
     obs["a_percep"] = torch.randn_like(obs["a_percep"])
     actions = policy(obs["proprio"], obs["proprio_history"], obs["a_percep"])
     torch.testing.assert_close(actions, runner.alg.get_policy().deploy_forward(obs), rtol=1e-5, atol=1e-6)
-    with pytest.raises(NotImplementedError, match="load_controller"):  # deploy has one home: mbc_rl/controller.py
+    with pytest.raises(RuntimeError, match="load_controller"):  # deploy has one home: mbc_rl/controller.py
         runner.get_inference_policy()
 
 

@@ -60,13 +60,15 @@ class Deployable:
 class MethodDeployPolicy(DeployPolicy):
     """A comparison method's deploy path with MBC's controller contract: (proprio, proprio_history, heightmap,
     last_state) -> (actions, state); `state` goes back in as `last_state` at the next step (zeros at an episode
-    start): a GRU's hidden state, or one unused zero for a feed-forward policy. Subclasses write `act`."""
+    start): a GRU's hidden state, or one unused zero for a feed-forward policy. Subclasses write `act` (or their own forward)."""
 
     INPUTS = ("proprio", "proprio_history", "heightmap", "last_state")
     OUTPUTS = ("actions", "state")
     STATELESS_DIM = 1  # a feed-forward policy's state: ONNX needs a non-empty tensor
 
     def __init__(self, actor: nn.Module, obs_dims: list[int], state_dim: int = STATELESS_DIM) -> None:
+        if type(self).forward is MethodDeployPolicy.forward and not hasattr(self, "act"):
+            raise TypeError(f"{type(self).__name__} must define act(proprio, proprio_history, heightmap) or forward")
         super().__init__([*obs_dims, state_dim])
         self.copy_actor_head(actor)
         self.state_dim = state_dim
@@ -74,6 +76,3 @@ class MethodDeployPolicy(DeployPolicy):
     def forward(self, proprio: torch.Tensor, proprio_history: torch.Tensor, heightmap: torch.Tensor,
                 last_state: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.act(proprio, proprio_history, heightmap), torch.zeros_like(last_state)
-
-    def act(self, proprio: torch.Tensor, proprio_history: torch.Tensor, heightmap: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError

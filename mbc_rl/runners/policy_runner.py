@@ -241,7 +241,7 @@ class PolicyRunner(OnPolicyRunner):
 
     # --- deploy: one home, mbc_rl/controller.py (export: mbc_rl/export.py) ----------------------------------------
     def get_inference_policy(self, device: str | None = None):
-        raise NotImplementedError("deploy from a checkpoint: mbc_rl.controller.load_controller(path); "
+        raise RuntimeError("deploy from a checkpoint: mbc_rl.controller.load_controller(path); "
                                   "export: python -m mbc_rl.export --checkpoint PATH --out DIR")
 
     export_policy_to_jit = export_policy_to_onnx = get_inference_policy
