@@ -60,7 +60,8 @@ class Deployable:
 class MethodDeployPolicy(DeployPolicy):
     """A comparison method's deploy path with MBC's controller contract: (proprio, proprio_history, heightmap,
     last_state) -> (actions, state); `state` goes back in as `last_state` at the next step (zeros at an episode
-    start): a GRU's hidden state, or one unused zero for a feed-forward policy. Subclasses write `act` (or their own forward)."""
+    start): a GRU's hidden state, or one unused zero for a feed-forward policy. Subclasses write `act` (or their own
+    forward)."""
 
     INPUTS = ("proprio", "proprio_history", "heightmap", "last_state")
     OUTPUTS = ("actions", "state")
