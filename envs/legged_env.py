@@ -22,15 +22,13 @@ from tensordict import TensorDict
 
 from configs.env import JOINT_NAMES, LeggedEnvCfg, TerminationCfg
 from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler
-from envs.randomization import NUM_ENV_PARAMS, DomainRandomizer
+from envs.randomization import DomainRandomizer
 from envs.rewards import RewardManager, RewardState
 from envs.rotations import quat_rotate_inverse, roll_pitch_yaw, wrap_to_pi, yaw_quat
 from envs.sim import Simulator
 from envs.terrain import Terrain, TerrainCurriculum
+from mbc_rl.obs_layout import PRIV_ENV, PRIV_LIN_VEL, PROPRIO_DIM  # the contract, one home: read, not repeated
 
-PROPRIO_DIM = 45
-PRIV_LIN_VEL = slice(0, 3)
-PRIV_ENV = slice(3, 3 + NUM_ENV_PARAMS)
 FEET = ("FL", "FR", "RL", "RR")
 
 

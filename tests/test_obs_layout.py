@@ -13,12 +13,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_the_layout_is_the_envs():
+    """The env reads its slices from obs_layout; what it writes must fit them."""
     import envs
     from envs.randomization import NUM_ENV_PARAMS
 
-    assert obs_layout.PROPRIO_DIM == envs.PROPRIO_DIM
-    assert obs_layout.NUM_ENV_PARAMS == NUM_ENV_PARAMS
-    assert (obs_layout.PRIV_LIN_VEL, obs_layout.PRIV_ENV) == (envs.PRIV_LIN_VEL, envs.PRIV_ENV)
+    assert obs_layout.NUM_ENV_PARAMS == NUM_ENV_PARAMS  # the randomizer's e_t
+    obs = envs.make_env("go2_flat", num_envs=2, device="cpu").get_observations()
+    assert obs[obs_layout.PROPRIO].shape[-1] == obs_layout.PROPRIO_DIM
+    assert obs[obs_layout.PRIVILEGED].shape[-1] == obs_layout.PRIV_ENV.stop
+    assert obs[obs_layout.HISTORY].shape[-1] % obs_layout.PROPRIO_DIM == 0
 
 
 def test_the_learners_import_no_simulator():
