@@ -36,6 +36,12 @@ class TerrainCfg:
     # m between height samples: a riser spans one cell, so 0.02 keeps every step face within 2 cm of vertical
     # (81 deg for 0.13 m); at 0.05 a 0.13 m riser was a 69-deg ramp that feet slid up (DESIGN.md, "Vertical risers")
     horizontal_scale: float = 0.02
+    # m, the largest side of one hfield geom: the ground is split into blocks because MuJoCo-Warp's hfield collision
+    # gave metre-deep bogus contacts on one 60 m field of 0.02 m cells and none on 16 m blocks (DESIGN.md, "Hfield blocks")
+    hfield_block_size: float = 16.0
+    # box-shaped tiles (stairs, discrete, pit, highland, gap, pillars) as box geoms on a flat hfield: MuJoCo-Warp's hfield
+    # contacts at a riser push a foot up or down by the riser's height (DESIGN.md, "Box terrain"); False: all hfield
+    boxes: bool = True
     border_size: float = 10.0  # m of flat ground (height 0) around the grid
     base_thickness: float = 1.0  # m of solid hfield below its lowest point (MuJoCo size[3])
     platform_size: float = 2.0  # m, flat square spawn platform at every tile centre

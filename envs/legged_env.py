@@ -50,12 +50,12 @@ class LeggedEnv(VecEnv):
 
         self.terrain = Terrain(cfg.terrain)
         spec = mujoco.MjSpec.from_file(cfg.sim.xml)
-        self.terrain.add_to_spec(spec)
+        self.terrain_geom_names = self.terrain.add_to_spec(spec)
         self.mj_model = spec.compile()
         self.sim = Simulator(self.mj_model, num_envs, device, cfg.sim, cfg.control)
         self._init_model_indices()
         self.randomizer = DomainRandomizer(cfg.randomization, cfg.control, self.sim, self.base_body,
-                                           self.terrain_geom, self.rng)
+                                           self.terrain_geoms, self.rng)
         self.curriculum = TerrainCurriculum(self.terrain, num_envs, self.device, generator=self.rng)
         sampler = TerrainHeightSampler(self.terrain, self.device)
         self.heightmap_sensor = HeightMapSensor(cfg.heightmap, sampler, num_envs, self.device,
@@ -73,9 +73,9 @@ class LeggedEnv(VecEnv):
         if names != JOINT_NAMES:
             raise ValueError(f"actuator order {names} differs from the expected {JOINT_NAMES}")
         self.base_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base")
-        self.terrain_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
-        if self.terrain_geom < 0:
-            raise ValueError("the terrain must add a geom named 'terrain' (envs/terrain.py)")
+        self.terrain_geoms = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in self.terrain_geom_names]
+        if not self.terrain_geoms or min(self.terrain_geoms) < 0:
+            raise ValueError("the terrain must add its ground geoms and return their names (envs/terrain.py)")
         self.foot_geoms = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"{f}_foot") for f in FEET]
         self.foot_radius = torch.tensor(m.geom_size[self.foot_geoms, 0], dtype=torch.float32, device=self.device)
         self._foot_geom_ids = torch.tensor(self.foot_geoms, dtype=torch.long, device=self.device)  # no per-step copy

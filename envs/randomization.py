@@ -15,17 +15,17 @@ NUM_ENV_PARAMS = 20
 
 class DomainRandomizer:
     def __init__(self, cfg: RandomizationCfg, control: ControlCfg, sim: Simulator, base_body: int,
-                 terrain_geom: int, generator: torch.Generator):
+                 terrain_geoms: list[int], generator: torch.Generator):
         self.cfg = cfg
         self.control = control
         self.sim = sim
         self.base_body = base_body
-        self.terrain_geom = terrain_geom
+        self.terrain_geoms = terrain_geoms  # every ground geom (hfield blocks) gets the env's friction
         self.rng = generator
         n, dev = sim.num_envs, sim.torch_device
         self.added_mass = torch.zeros(n, device=dev)
         self.com_offset = torch.zeros(n, 3, device=dev)
-        self.friction = torch.full((n,), float(sim.default_geom_friction[terrain_geom, 0]), device=dev)
+        self.friction = torch.full((n,), float(sim.default_geom_friction[terrain_geoms[0], 0]), device=dev)
         self.motor_strength = torch.ones(n, sim.num_joints, device=dev)
         self.kp_factor = torch.ones(n, device=dev)
         self.kd_factor = torch.ones(n, device=dev)
@@ -58,7 +58,7 @@ class DomainRandomizer:
         sim, b = self.sim, self.base_body
         sim.body_mass[:, b] = sim.default_body_mass[b] + self.added_mass
         sim.body_ipos[:, b] = sim.default_body_ipos[b] + self.com_offset
-        sim.geom_friction[:, self.terrain_geom, 0] = self.friction
+        sim.geom_friction[:, self.terrain_geoms, 0] = self.friction[:, None]
         sim.motor_strength.copy_(self.motor_strength)
         sim.kp.copy_(self.control.kp * self.kp_factor[:, None].expand_as(sim.kp))
         sim.kd.copy_(self.control.kd * self.kd_factor[:, None].expand_as(sim.kd))

@@ -1,4 +1,4 @@
-"""Tile-grid terrain: generator (numpy, seeded), one MuJoCo heightfield, curriculum, picture.
+"""Tile-grid terrain: generator (numpy, seeded), MuJoCo heightfield blocks and box geoms, curriculum, picture.
 
 World layout: tile (row r, col c) spans x in [r L, (r+1) L], y in [c L, (c+1) L] (L = tile size);
 rows are difficulty levels, columns are terrain types. `heights[i, j]` is the ground height at
@@ -49,6 +49,27 @@ class _TileCtx:
         return self.cfg.tile_size / 2 - self.cfg.edge_margin
 
 
+def _box(x0: float, x1: float, y0: float, y1: float, z0: float, z1: float) -> list[float]:
+    """A box geom in tile-centred metres, as its extent (x0, x1, y0, y1, z0, z1)."""
+    return [x0, x1, y0, y1, z0, z1]
+
+
+def _frame(inner: float, outer: float, z0: float, z1: float) -> list[list[float]]:
+    """The square annulus inner < max(|x|, |y|) <= outer as 4 boxes: two full-height x strips, two y strips between."""
+    return [_box(-outer, -inner, -outer, outer, z0, z1), _box(inner, outer, -outer, outer, z0, z1),
+            _box(-inner, inner, -outer, -inner, z0, z1), _box(-inner, inner, inner, outer, z0, z1)]
+
+
+def _outside_square(b: list[float], half: float) -> list[list[float]]:
+    """Box b minus the square |x|, |y| < half (the spawn platform): up to 4 boxes."""
+    x0, x1, y0, y1, z0, z1 = b
+    if x1 <= -half or x0 >= half or y1 <= -half or y0 >= half:
+        return [b]
+    pieces = [_box(x0, -half, y0, y1, z0, z1), _box(half, x1, y0, y1, z0, z1),
+              _box(max(x0, -half), min(x1, half), y0, -half, z0, z1), _box(max(x0, -half), min(x1, half), half, y1, z0, z1)]
+    return [p for p in pieces if p[1] > p[0] + 1e-9 and p[3] > p[2] + 1e-9]
+
+
 def _flat(t: _TileCtx):
     return np.zeros_like(t.x), {}
 
@@ -81,32 +102,53 @@ def _slope(t: _TileCtx):
 def _stairs(t: _TileCtx, up: bool):
     rise = _lerp(t.cfg.step_height, t.difficulty)
     run = float(t.rng.uniform(*t.cfg.step_width))
+    half = t.cfg.tile_size / 2
     if t.cfg.stairs_layout == "straight":
         # step m covers x in (half_platform + (m-1) run, half_platform + m run] ahead of the row-0 tile centre, through
         # every row: the flight never turns back, so a course climbs (or descends) all the way
-        ahead = t.x + t.row * t.cfg.tile_size - t.half_platform
-        n = np.clip(np.ceil(ahead / run - 1e-9), 0, None)
+        shift = t.row * t.cfg.tile_size - t.half_platform
+        n = np.clip(np.ceil((t.x + shift) / run - 1e-9), 0, None)
         n_steps = int(n.max()) if t.row == 0 else 0  # risers in the spawn tile: its "first flight"
-        return (1.0 if up else -1.0) * n * rise, {"step_height": rise, "step_width": run, "num_steps": n_steps,
-                                                   "layout": "straight"}
+        h = (1.0 if up else -1.0) * n * rise
+        floor = float(h.min())
+        boxes = []  # one box per step across the tile, from the tile's lowest tread up
+        for m in range(int(n.min()), int(n.max()) + 1):
+            top = (1.0 if up else -1.0) * m * rise
+            x0, x1 = max(-half, (m - 1) * run - shift), min(half, m * run - shift)
+            if top > floor + 1e-9 and x1 > x0:
+                boxes.append(_box(-half if m == 0 else x0, x1, -half, half, floor, top))
+        return h, {"step_height": rise, "step_width": run, "num_steps": n_steps, "layout": "straight"}, boxes
     n_steps = int(math.floor((t.rim - t.half_platform) / run + 1e-9))
     # step m covers cheb in (half_platform + (m-1) run, half_platform + m run]; the platform is step 0
     n = np.clip(np.ceil((t.cheb - t.half_platform) / run - 1e-9), 0, n_steps)
     h = (n - n_steps) * rise if up else (n_steps - n) * rise
-    return h, {"step_height": rise, "step_width": run, "num_steps": n_steps, "layout": "pyramid"}
+    if up:  # a sunken pyramid: the ground at step >= m is a square annulus, stacked as slabs from the platform up
+        boxes = [b for m in range(1, n_steps + 1) for b in
+                 _frame(t.half_platform + (m - 1) * run, half, (m - 1 - n_steps) * rise, (m - n_steps) * rise)]
+    else:  # a mound: the ground at step <= m is a square, stacked as slabs from the rim up
+        boxes = [_box(-(e := t.half_platform + m * run), e, -e, e, (n_steps - m - 1) * rise, (n_steps - m) * rise)
+                 for m in range(n_steps)]
+    return h, {"step_height": rise, "step_width": run, "num_steps": n_steps, "layout": "pyramid"}, boxes
 
 
 def _discrete(t: _TileCtx):
+    """Random boxes standing on the ground at top/2 or top (legged_gym's sizes and density); where two overlap the
+    higher wins, as for the box geoms. Only raised boxes: a sunken one would need the ground around it built of boxes
+    too (DESIGN.md, "Box terrain")."""
     top = _lerp(t.cfg.discrete_height, t.difficulty)
     n_boxes = max(1, int(round(t.cfg.discrete_density * t.cfg.tile_size ** 2)))
     h = np.zeros_like(t.x)
     half = t.cfg.tile_size / 2
+    boxes = []
     for _ in range(n_boxes):
         sx, sy = t.rng.uniform(*t.cfg.discrete_size, size=2)
         cx, cy = t.rng.uniform(-half, half, size=2)
-        h[(np.abs(t.x - cx) < sx / 2) & (np.abs(t.y - cy) < sy / 2)] = t.rng.choice([-top, -top / 2, top / 2, top])
-    h[t.cheb <= t.half_platform] = 0.0
-    return h, {"max_height": top, "num_boxes": n_boxes}
+        height = float(t.rng.choice([top / 2, top]))
+        inside = (np.abs(t.x - cx) < sx / 2) & (np.abs(t.y - cy) < sy / 2) & (t.cheb > t.half_platform)
+        h[inside] = np.maximum(h[inside], height)
+        b = _box(max(-half, cx - sx / 2), min(half, cx + sx / 2), max(-half, cy - sy / 2), min(half, cy + sy / 2), 0.0, height)
+        boxes += _outside_square(b, t.half_platform)
+    return h, {"max_height": top, "num_boxes": n_boxes}, boxes
 
 
 def _band(t: _TileCtx, sign: float, key: str):
@@ -114,7 +156,12 @@ def _band(t: _TileCtx, sign: float, key: str):
     inner = t.half_platform + t.cfg.pit_offset
     outer = min(inner + t.cfg.pit_width, t.rim)
     h = np.where((t.cheb > inner) & (t.cheb <= outer), sign * depth, 0.0)
-    return h, {key: depth, "inner": inner, "outer": outer}
+    half = t.cfg.tile_size / 2
+    if sign > 0:  # a raised band on the ground
+        boxes = _frame(inner, outer, 0.0, depth)
+    else:  # a trench: the ground inside and outside it stands on the trench floor
+        boxes = [_box(-inner, inner, -inner, inner, -depth, 0.0)] + _frame(outer, half, -depth, 0.0)
+    return h, {key: depth, "inner": inner, "outer": outer}, boxes
 
 
 def _gap(t: _TileCtx):
@@ -127,7 +174,13 @@ def _gap(t: _TileCtx):
     h = np.zeros_like(t.x)
     for r in rings:
         h[(t.cheb > r) & (t.cheb <= r + width)] = -t.cfg.gap_depth
-    return h, {"width": width, "depth": t.cfg.gap_depth, "rings": rings}
+    # the ground between the gaps stands on their floor: the platform, then an annulus after each gap
+    z0, half = -t.cfg.gap_depth, t.cfg.tile_size / 2
+    edges = [r + width for r in rings] + [half]
+    boxes = [_box(-rings[0], rings[0], -rings[0], rings[0], z0, 0.0)] if rings else []
+    for a, b in zip(edges[:-1], rings[1:] + [half]):
+        boxes += _frame(a, b, z0, 0.0) if b > a + 1e-9 else []
+    return h, {"width": width, "depth": t.cfg.gap_depth, "rings": rings}, boxes
 
 
 def _pillars(t: _TileCtx):
@@ -148,10 +201,13 @@ def _pillars(t: _TileCtx):
     for px, py in zip(cx, cy):
         h[(t.x >= px - size / 2) & (t.x < px + size / 2) & (t.y >= py - size / 2) & (t.y < py + size / 2)] = t.cfg.pillar_height
     centres = [(float(a), float(b)) for a, b in zip(cx, cy)]
-    return h, {"size": size, "distance": dist, "height": t.cfg.pillar_height, "centres": centres}
+    boxes = [_box(px - size / 2, px + size / 2, py - size / 2, py + size / 2, 0.0, t.cfg.pillar_height) for px, py in centres]
+    return h, {"size": size, "distance": dist, "height": t.cfg.pillar_height, "centres": centres}, boxes
 
 
-_BUILDERS: dict[str, Callable[[_TileCtx], tuple[np.ndarray, dict]]] = {
+# a builder returns the tile's heights, its parameters and, for the box-shaped types, the boxes that are that ground
+# above its lowest point (the hfield under them is flat there: MuJoCo-Warp's hfield has no vertical faces)
+_BUILDERS: dict[str, Callable[[_TileCtx], tuple]] = {
     "flat": _flat,
     "slope": _slope,
     "stairs_up": lambda t: _stairs(t, up=True),
@@ -163,6 +219,25 @@ _BUILDERS: dict[str, Callable[[_TileCtx], tuple[np.ndarray, dict]]] = {
     "pillars": _pillars,
 }
 assert set(_BUILDERS) == set(TERRAIN_TYPES)
+
+
+HIDDEN_DEPTH = 0.05  # m the hfield stays below a box tile's box tops, away from the tile's edge
+HIDDEN_SLOPE = 1.0  # rise per run of the hfield's descent from the tile edge under the boxes
+
+
+def _under_boxes(h: np.ndarray, hs: float) -> np.ndarray:
+    """The hfield of a box tile [T, T]: its lowest ground where that is bare, else HIDDEN_DEPTH below the boxes' tops,
+    eroded by 2 cells so no hfield face pokes out of a box's side, and rising gently (HIDDEN_SLOPE) to the true heights
+    at the tile's edge, where the neighbour's hfield meets it: no steep hfield face lies within reach of a foot."""
+    floor, cells = float(h.min()), h.shape[0]
+    eroded = h
+    for axis in (0, 1):  # a 5 x 5 minimum filter (separable), clamped at the tile's edge
+        padded = np.concatenate([eroded.take([0, 0], axis), eroded, eroded.take([-1, -1], axis)], axis)
+        eroded = np.min([padded.take(range(k, k + cells), axis) for k in range(5)], axis=0)
+    k = np.arange(cells)
+    edge = np.minimum(k, cells - k) * hs  # m to the nearest sample of a neighbouring tile
+    d = np.minimum(edge[:, None], edge[None, :])
+    return np.clip(np.maximum(eroded - HIDDEN_DEPTH, h - HIDDEN_SLOPE * d), floor, h).astype(h.dtype)
 
 
 def column_types(mix: dict[str, float], num_cols: int) -> list[str]:
@@ -220,6 +295,9 @@ class Terrain:
         self.tile_difficulty = np.zeros((rows, cols))
         self.tile_params: list[list[dict]] = [[{} for _ in range(cols)] for _ in range(rows)]
         self.tile_origins = np.zeros((rows, cols, 3))
+        # what MuJoCo gets: the hfield's samples (a box tile's block flat at its lowest point) and the box geoms
+        self.hfield_heights = self.heights
+        box_list: list[np.ndarray] = []
         local = (np.arange(T) - T / 2) * hs  # integer offsets keep the tile exactly symmetric
         x, y = np.meshgrid(local, local, indexing="ij")
         cheb = np.round(np.maximum(np.abs(x), np.abs(y)), 9)
@@ -230,11 +308,20 @@ class Terrain:
                 self.tile_difficulty[r, c] = diff
                 if not self.is_plane:
                     ctx = _TileCtx(x, y, cheb, diff, np.random.default_rng([self.seed, r, c]), cfg, variant, r)
-                    h, params = _BUILDERS[name](ctx)
-                    self.heights[b + r * T: b + (r + 1) * T, b + c * T: b + (c + 1) * T] = h
+                    h, params, *boxes = _BUILDERS[name](ctx)
+                    block = (slice(b + r * T, b + (r + 1) * T), slice(b + c * T, b + (c + 1) * T))
+                    self.heights[block] = h
                     self.tile_params[r][c] = params
+                    if cfg.boxes and boxes:
+                        if self.hfield_heights is self.heights:
+                            self.hfield_heights = self.heights.copy()
+                        self.hfield_heights[block] = _under_boxes(h, hs)
+                        centre = [(r + 0.5) * cfg.tile_size] * 2 + [(c + 0.5) * cfg.tile_size] * 2 + [0.0, 0.0]
+                        box_list.append(np.asarray(boxes[0], dtype=np.float64).reshape(-1, 6) + centre)
                 centre = np.array([(r + 0.5) * cfg.tile_size, (c + 0.5) * cfg.tile_size])
                 self.tile_origins[r, c] = (*centre, float(self.height_at(centre)))
+        # [K, 6] world extents (x0, x1, y0, y1, z0, z1) of the box geoms
+        self.boxes = np.concatenate(box_list) if box_list else np.zeros((0, 6))
 
     @property
     def num_rows(self) -> int:
@@ -272,23 +359,45 @@ class Terrain:
         return np.where(fu >= fv, h00 + fu * (h10 - h00) + fv * (h11 - h10), h00 + fv * (h01 - h00) + fu * (h11 - h01))
 
     def add_to_spec(self, spec: mujoco.MjSpec, name: str = "terrain",
-                    window: tuple[float, float, float, float] | None = None) -> None:
-        """Add the ground as a static geom `name` (a plane, or one hfield asset also called `name`); `window`
-        (x0, x1, y0, y1) in world metres keeps only the samples inside it (a picture's model: a software renderer
-        draws every cell of a 0.02 m grid each frame)."""
-        common = dict(name=name, contype=1, conaffinity=1, group=0, friction=[self.cfg.friction, 0.005, 0.0001],
+                    window: tuple[float, float, float, float] | None = None) -> list[str]:
+        """Add the ground as static geoms and return their names: a plane `name`, or hfield blocks of at most
+        `hfield_block_size` metres a side (geom and asset `name_<bx>_<by>`, neighbours sharing their edge samples);
+        `window` (x0, x1, y0, y1) in world metres keeps only the samples inside it (a picture's model: a software
+        renderer draws every cell of a 0.02 m grid each frame)."""
+        common = dict(contype=1, conaffinity=1, group=0, friction=[self.cfg.friction, 0.005, 0.0001],
                       rgba=[0.55, 0.6, 0.65, 1.0])
         if self.is_plane:
-            spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], **common)
-            return
-        heights, origin = self.heights, self.origin_xy
+            spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], **common)
+            return [name]
+        hs, (nx, ny) = self.horizontal_scale, self.heights.shape
+        i0, i1, j0, j1 = 0, nx, 0, ny
         if window is not None:
-            hs, (nx, ny) = self.horizontal_scale, self.heights.shape
-            i0, j0 = (max(0, int(np.floor((w - o) / hs))) for w, o in zip(window[0::2], origin))
-            i1, j1 = (min(n, int(np.ceil((w - o) / hs)) + 1) for w, o, n in zip(window[1::2], origin, (nx, ny)))
+            i0, j0 = (max(0, int(np.floor((w - o) / hs))) for w, o in zip(window[0::2], self.origin_xy))
+            i1, j1 = (min(n, int(np.ceil((w - o) / hs)) + 1) for w, o, n in zip(window[1::2], self.origin_xy, (nx, ny)))
             if i1 - i0 < 2 or j1 - j0 < 2:
                 raise ValueError(f"terrain window {window} holds fewer than 2 x 2 samples of the grid")
-            heights, origin = heights[i0:i1, j0:j1], origin + np.array([i0, j0]) * hs
+        # MuJoCo-Warp's hfield narrowphase works in the hfield's frame: on one 60 m field of 0.02 m cells it gave
+        # metre-deep contacts that blew robots up, on 16 m blocks none (DESIGN.md, "Hfield blocks")
+        cells = max(1, int(round(self.cfg.hfield_block_size / hs)))
+        names = []
+        for bx, a in enumerate(range(i0, i1 - 1, cells)):
+            for by, b in enumerate(range(j0, j1 - 1, cells)):
+                block = self.hfield_heights[a:min(a + cells, i1 - 1) + 1, b:min(b + cells, j1 - 1) + 1]
+                names.append(self._add_block(spec, f"{name}_{bx}_{by}", block, self.origin_xy + np.array([a, b]) * hs,
+                                             common))
+        x0, y0 = self.origin_xy + np.array([i0, j0]) * hs
+        x1, y1 = self.origin_xy + np.array([i1 - 1, j1 - 1]) * hs
+        boxes = self.boxes
+        boxes = boxes[(boxes[:, 1] > x0) & (boxes[:, 0] < x1) & (boxes[:, 3] > y0) & (boxes[:, 2] < y1)]
+        for k, (bx0, bx1, by0, by1, bz0, bz1) in enumerate(boxes):
+            spec.worldbody.add_geom(name=f"{name}_box{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                    size=[(bx1 - bx0) / 2, (by1 - by0) / 2, (bz1 - bz0) / 2],
+                                    pos=[(bx0 + bx1) / 2, (by0 + by1) / 2, (bz0 + bz1) / 2], **common)
+            names.append(f"{name}_box{k}")
+        return names
+
+    def _add_block(self, spec: mujoco.MjSpec, name: str, heights: np.ndarray, origin: np.ndarray, common: dict) -> str:
+        """One hfield asset and geom over `heights` [x, y] whose first sample sits at world xy `origin`."""
         nx, ny = heights.shape
         lo, hi = float(heights.min()), float(heights.max())
         z_range = hi - lo if hi - lo > 1e-6 else 1e-3  # MuJoCo needs a positive elevation size
@@ -296,8 +405,9 @@ class Terrain:
         data = ((heights.T - lo) / z_range).astype(np.float32)
         rx, ry = (nx - 1) * self.horizontal_scale / 2, (ny - 1) * self.horizontal_scale / 2
         spec.add_hfield(name=name, nrow=ny, ncol=nx, size=[rx, ry, z_range, self.cfg.base_thickness], userdata=data.ravel())
-        spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=name,
+        spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_HFIELD, hfieldname=name,
                                 pos=[origin[0] + rx, origin[1] + ry, lo], **common)
+        return name
 
 
 class TerrainCurriculum:

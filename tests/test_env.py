@@ -89,7 +89,7 @@ def test_randomization_ranges_and_privileged_report():
     sim, b = env.sim, env.base_body
     torch.testing.assert_close(sim.body_mass[:, b], sim.default_body_mass[b] + r.added_mass)
     torch.testing.assert_close(sim.body_ipos[:, b], sim.default_body_ipos[b] + r.com_offset)
-    torch.testing.assert_close(sim.geom_friction[:, env.terrain_geom, 0], r.friction)
+    torch.testing.assert_close(sim.geom_friction[:, env.terrain_geoms, 0], r.friction[:, None].expand(-1, len(env.terrain_geoms)))
     torch.testing.assert_close(sim.kp, env.cfg.control.kp * r.kp_factor[:, None].expand(-1, 12))
     torch.testing.assert_close(sim.motor_strength, r.motor_strength)
     e_t = env.get_observations()["privileged"][:, envs.PRIV_ENV]

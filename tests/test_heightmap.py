@@ -57,6 +57,13 @@ def tile_points(terrain: Terrain, row: int, col: int, n: int, rng: np.random.Gen
     return np.concatenate(pts)
 
 
+def face_spread(terrain: Terrain, xy: np.ndarray) -> np.ndarray:
+    """Height range within 2.5 cm of each point: box faces are vertical where the sampled heights ramp over one cell,
+    so next to a face the sampler reads between its two levels, elsewhere exactly MuJoCo's ground."""
+    ring = np.array([[dx, dy] for dx in (-0.025, 0, 0.025) for dy in (-0.025, 0, 0.025)])
+    return np.ptp(terrain.height_at((xy[:, None] + ring).reshape(-1, 2)).reshape(len(xy), -1), axis=1)
+
+
 def test_sampler_matches_mj_ray_on_every_type(every_type, every_type_model):
     m, d = every_type_model
     sampler = TerrainHeightSampler(every_type, "cpu")
@@ -67,8 +74,11 @@ def test_sampler_matches_mj_ray_on_every_type(every_type, every_type_model):
             xy = tile_points(every_type, r, c, 1500, rng)
             ray = mj_ray_heights(m, d, xy, top)
             ours = sampler.heights(torch.tensor(xy, dtype=torch.float32)).numpy()
-            err = np.abs(ours - ray).max()
-            assert err < 0.01, f"{every_type.tile(r, c).type_name} row {r}: {err:.4f} m"
+            spread = face_spread(every_type, xy)
+            err = np.abs(ours - ray)
+            name = every_type.tile(r, c).type_name
+            assert err[spread < 1e-6].max() < 0.01, f"{name} row {r}: {err[spread < 1e-6].max():.4f} m"
+            assert np.all(err <= spread + 0.01), f"{name} row {r}: {(err - spread).max():.4f} m past a face's levels"
     # the same float32 points for both: on a 1 m wall over one 0.02 m cell, float32's ~8e-6 m at x = 70 m is 4e-4 m
     xy = np.random.default_rng(1).uniform(-1.0, [17.0, 73.0], (4000, 2)).astype(np.float32)
     assert np.allclose(every_type.height_at(xy), sampler.heights(torch.tensor(xy)).numpy(), atol=2e-4)
@@ -122,10 +132,12 @@ def test_sampler_matches_mujoco_warp_rays():
         groups = wp.types.vector(6, wp.float32)(-1.0, -1.0, -1.0, -1.0, -1.0, -1.0)
         mjw.rays(m, d, pnt, vec, groups, True, wp.array(np.full(n, -1, np.int32), dtype=int), dist, geomid, normal)
         wp.synchronize()
-    assert (geomid.numpy() == 0).all()
+    assert (geomid.numpy() >= 0).all()  # every ray hit the ground (boxes or hfield blocks)
     ray = top - dist.numpy()[0]
     ours = TerrainHeightSampler(t, "cpu").heights(torch.tensor(xy, dtype=torch.float32)).numpy()
-    assert np.abs(ours - ray).max() < 0.01
+    spread = face_spread(t, xy)
+    assert np.abs(ours - ray)[spread < 1e-6].max() < 0.01
+    assert np.all(np.abs(ours - ray) <= spread + 0.01)
     assert ray.max() > 0.5 and ray.min() < -0.5  # the rays did hit pillars and gaps
 
 

@@ -64,12 +64,13 @@ def test_stairs_rise_and_run(direction, width, height):
 
 def riser_runs(terrain: Terrain, y: float, x0: float, x1: float, rise: float) -> np.ndarray:
     """Horizontal run of every riser along +x at world y, measured by MuJoCo's own ground: downward mj_ray hits every
-    1 mm; a riser's run is the stretch whose hit height lies strictly between the two treads it joins."""
+    1 mm; a riser's run is the stretch whose hit height lies strictly between the two treads it joins (0 for a
+    vertical face: the hits jump from one tread to the next)."""
     spec = mujoco.MjSpec()
     terrain.add_to_spec(spec)
     m = spec.compile()
     d = mujoco.MjData(m)
-    mujoco.mj_forward(m, d)  # places the geom
+    mujoco.mj_forward(m, d)  # places the geoms
     xs = np.arange(x0, x1, 0.001)
     z = np.empty_like(xs)
     geomid = np.zeros(1, dtype=np.int32)
@@ -77,20 +78,25 @@ def riser_runs(terrain: Terrain, y: float, x0: float, x1: float, rise: float) ->
         z[k] = 50.0 - mujoco.mj_ray(m, d, np.array([x, y, 50.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
     level = np.round(z / rise)  # tread index where the hit is within 2 mm of a tread
     on_tread = np.abs(z - level * rise) < 0.002
-    between = [n * 0.001 for start, n in runs(~on_tread)]
-    return np.array(between)
+    idx = np.flatnonzero(on_tread)  # tread samples; a riser lies between two of them on different treads
+    change = np.flatnonzero(np.diff(level[idx]) != 0)
+    return (idx[change + 1] - idx[change] - 1) * 0.001
 
 
+@pytest.mark.parametrize("boxes", [True, False])
 @pytest.mark.parametrize("layout", ["straight", "pyramid"])
-def test_risers_are_vertical_within_2_cm(layout):
-    """Real stairs have vertical risers: with 5 cm cells a 0.13 m riser was a 69-degree ramp a foot slid up."""
+def test_risers_are_vertical(layout, boxes):
+    """Real stairs have vertical risers: box geoms make them exactly vertical; the hfield alone (terrain.boxes=False)
+    makes each a one-cell ramp, 2 cm at 0.02 m cells (at 5 cm cells a 0.13 m riser was a 69-degree ramp)."""
     cfg = tc.stairs(height=0.13)
-    cfg.stairs_layout = layout
+    cfg.stairs_layout, cfg.boxes = layout, boxes
     t = Terrain(small(cfg, num_rows=2))
     y = t.tile_origins[0, 0, 1] + 0.0103  # off the cells' shared edges
     run = riser_runs(t, y, t.tile_origins[0, 0, 0] + 0.5, t.tile_origins[0, 0, 0] + 3.9, 0.13)
     assert len(run) >= 8  # the risers of the first flight
-    assert run.max() <= 0.021, f"riser runs {run} m: the ground's horizontal resolution makes ramps"
+    assert run.max() <= (0.0015 if boxes else 0.021), f"riser runs {run} m"
+    if not boxes:
+        assert run.min() >= 0.005  # the test sees a ramp where there is one
 
 
 @pytest.mark.parametrize("direction,sign", [("up", 1.0), ("down", -1.0)])
@@ -184,9 +190,8 @@ def test_discrete_obstacle_heights():
     t = Terrain(small(tc.discrete(max_height=0.15)))
     th = t.tile_heights(0, 0).astype(np.float64)
     levels = np.unique(np.round(th, 6))
-    assert set(levels) <= {-0.15, -0.075, 0.0, 0.075, 0.15}
-    assert np.abs(th).max() == pytest.approx(0.15)
-    assert len(levels) >= 4
+    assert set(levels) == {0.0, 0.075, 0.15}  # raised boxes at top / 2 and top on the ground
+    assert len(t.boxes) >= t.tile(0, 0).params["num_boxes"]  # boxes cut by the platform come in pieces
 
 
 def test_rough_slope_columns():
@@ -272,28 +277,125 @@ def compile_with(terrain: Terrain) -> mujoco.MjModel:
     return spec.compile()
 
 
-def test_add_to_spec_hfield_matches_heights(every_type):
-    m = compile_with(every_type)
-    g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
-    assert g >= 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_HFIELD
-    assert (m.geom_contype[g], m.geom_conaffinity[g], m.geom_group[g]) == (1, 1, 0)
-    assert m.geom_friction[g][0] == pytest.approx(every_type.cfg.friction)
-    assert m.geom_bodyid[g] == 0
-    hf = m.geom_dataid[g]
+def test_add_to_spec_hfield_blocks_match_heights(every_type):
+    """Every block reproduces its part of the heights; together the blocks tile the grid, neighbours sharing edges."""
+    spec = mujoco.MjSpec()
+    names = [n for n in every_type.add_to_spec(spec) if "_box" not in n]
+    m = spec.compile()
     nx, ny = every_type.heights.shape
-    assert (m.hfield_ncol[hf], m.hfield_nrow[hf]) == (nx, ny)
-    size = m.hfield_size[hf]
-    data = m.hfield_data[m.hfield_adr[hf]: m.hfield_adr[hf] + nx * ny].reshape(ny, nx).T
-    assert np.allclose(m.geom_pos[g][2] + size[2] * data, every_type.heights, atol=1e-5)
-    corner = m.geom_pos[g][:2] - size[:2]
-    assert corner == pytest.approx(every_type.origin_xy)
-    assert 2 * size[0] == pytest.approx((nx - 1) * HS)
+    cells = round(every_type.cfg.hfield_block_size / HS)
+    assert len(names) == m.nhfield == -(-(nx - 1) // cells) * -(-(ny - 1) // cells) > 1
+    covered = np.zeros((nx, ny), dtype=int)
+    for name in names:
+        g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+        assert g >= 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_HFIELD
+        assert (m.geom_contype[g], m.geom_conaffinity[g], m.geom_group[g], m.geom_bodyid[g]) == (1, 1, 0, 0)
+        assert m.geom_friction[g][0] == pytest.approx(every_type.cfg.friction)
+        hf = m.geom_dataid[g]
+        bx, by, size = m.hfield_ncol[hf], m.hfield_nrow[hf], m.hfield_size[hf]
+        assert 2 * size[0] == pytest.approx((bx - 1) * HS) and bx - 1 <= cells and by - 1 <= cells
+        i, j = np.round((m.geom_pos[g][:2] - size[:2] - every_type.origin_xy) / HS).astype(int)
+        data = m.hfield_data[m.hfield_adr[hf]: m.hfield_adr[hf] + bx * by].reshape(by, bx).T
+        assert np.allclose(m.geom_pos[g][2] + size[2] * data, every_type.hfield_heights[i:i + bx, j:j + by], atol=1e-5)
+        covered[i:i + bx, j:j + by] += 1
+    assert covered.min() >= 1  # no sample left out; shared edges are counted twice
+
+
+def test_mujoco_ground_is_the_heights_away_from_edges(every_type):
+    """Boxes on the hfield make the ground `heights` says: a downward ray hits it at every point whose 3 x 3 cm
+    neighbourhood is level (boxes and hfield differ only within a cell of a face, where the heights ramp)."""
+    spec = mujoco.MjSpec()
+    every_type.add_to_spec(spec)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    n_box = sum(m.geom_type == mujoco.mjtGeom.mjGEOM_BOX)
+    assert n_box == len(every_type.boxes) > 0
+    pts = np.random.default_rng(0).uniform([0, 0], [3 * 8.0, 8.0 * len(TERRAIN_TYPES)], (4000, 2))
+    ring = np.array([[dx, dy] for dx in (-0.03, 0, 0.03) for dy in (-0.03, 0, 0.03)])
+    around = every_type.height_at((pts[:, None] + ring).reshape(-1, 2)).reshape(len(pts), -1)
+    level = pts[np.ptp(around, axis=1) < 1e-6]
+    assert len(level) > 2000
+    geomid = np.zeros(1, dtype=np.int32)
+    z = [50.0 - mujoco.mj_ray(m, d, np.array([x, y, 50.0]), np.array([0.0, 0.0, -1.0]), None, 1, -1, geomid)
+         for x, y in level]
+    np.testing.assert_allclose(z, every_type.height_at(level), atol=1e-4)
+
+
+def test_the_hfield_under_boxes_stays_out_of_a_foots_reach(every_type):
+    """Under a box tile the hfield is the bare ground where there are no boxes, and elsewhere HIDDEN_DEPTH below the
+    box tops, except where it rises to the tile's edge at HIDDEN_SLOPE (its steep faces are what boxes replace)."""
+    from envs.terrain import HIDDEN_DEPTH, HIDDEN_SLOPE
+
+    T, reach = every_type.tile_cells, HIDDEN_DEPTH / HIDDEN_SLOPE
+    edge = np.minimum(np.arange(T), T - np.arange(T)) * HS
+    inner = np.minimum(edge[:, None], edge[None, :]) >= reach + 2 * HS
+    checked = 0
+    for r in range(every_type.num_rows):
+        for c in range(every_type.num_cols):
+            if every_type.tile(r, c).type_name in ("flat", "slope"):
+                assert np.array_equal(every_type.tile_heights(r, c), _hfield_block(every_type, r, c))
+                continue
+            h, hf = every_type.tile_heights(r, c), _hfield_block(every_type, r, c)
+            bare = h == h.min()
+            assert np.array_equal(hf[bare], h[bare])
+            assert np.all(hf <= h + 1e-6)
+            covered = ~bare & inner
+            # 2 cells from any bare cell the boxes' hfield may still climb out of the floor (eroded edge)
+            assert np.all(hf[covered] <= np.maximum(h[covered] - HIDDEN_DEPTH, h.min()) + 1e-6)
+            checked += covered.sum()
+    assert checked > 0
+
+
+def _hfield_block(terrain: Terrain, r: int, c: int) -> np.ndarray:
+    T, b = terrain.tile_cells, terrain.border_cells
+    return terrain.hfield_heights[b + r * T: b + (r + 1) * T, b + c * T: b + (c + 1) * T]
+
+
+def warp_vs_c_deepest_contact(terrain: Terrain, rng: np.random.Generator, trials: int = 25) -> float:
+    """Foot spheres pressed up to 2 cm into the ground anywhere on the grid, risers included: the largest amount by
+    which MuJoCo-Warp's deepest contact is deeper than C MuJoCo's for the same state."""
+    import mujoco_warp as mjw
+
+    spec = mujoco.MjSpec()
+    terrain.add_to_spec(spec)
+    for k in range(8):
+        body = spec.worldbody.add_body(name=f"foot{k}")
+        body.add_freejoint()
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.022, 0, 0], contype=1, conaffinity=1, mass=0.1)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mw = mjw.put_model(m)
+    (x0, y0), (x1, y1) = terrain.origin_xy + 2.0, terrain.origin_xy + (np.array(terrain.heights.shape) - 1) * HS - 2.0
+    gaps = []
+    for _ in range(trials):
+        xy = rng.uniform([x0, y0], [x1, y1], (8, 2))
+        q = d.qpos.reshape(8, 7)
+        q[:] = 0.0
+        q[:, :2], q[:, 2], q[:, 3] = xy, terrain.height_at(xy) + 0.022 - rng.uniform(0.0, 0.02, 8), 1.0
+        mujoco.mj_forward(m, d)
+        c_deepest = min([c.dist for c in d.contact[:d.ncon]], default=0.0)
+        dw = mjw.put_data(m, d, nworld=1, nconmax=128, njmax=512)
+        mjw.forward(mw, dw)
+        n = int(dw.nacon.numpy()[0])
+        gaps.append(c_deepest - (dw.contact.dist.numpy()[:n].min() if n else 0.0))
+    return max(gaps)
+
+
+def test_stair_contacts_agree_with_c_mujoco():
+    """On box stairs MuJoCo-Warp's contacts are C MuJoCo's. On the hfield (terrain.boxes=False) a foot touching a 2 cm
+    riser ramp got a contact as deep as the riser (0.13 m, normal up or down) where C MuJoCo gave 2 cm sideways."""
+    rng = np.random.default_rng(0)
+    assert warp_vs_c_deepest_contact(Terrain(tc.stairs(height=0.13, num_rows=2, num_cols=2)), rng) < 0.005
+    assert warp_vs_c_deepest_contact(Terrain(TerrainCfg(**{**vars(tc.stairs(height=0.13, num_rows=2, num_cols=2)),
+                                                           "boxes": False})), rng) > 0.05
 
 
 def test_plane_terrain():
     t = Terrain(tc.flat(num_rows=2, num_cols=3))
     m = compile_with(t)
     g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
+    assert t.add_to_spec(mujoco.MjSpec()) == ["terrain"]
     assert m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE and m.nhfield == 0
     assert not t.heights.any() and not t.tile_origins[..., 2].any()
     assert t.height_at(np.array([[3.0, 4.0], [-100.0, 50.0]])) == pytest.approx([0.0, 0.0])
