@@ -1,5 +1,5 @@
 """Straight box courses along +x for robots side by side in lanes along y: what a robot walking +x from the
-protocol's spawn (the tile centre, x = 0) meets, with vertical faces (boxes) instead of the env's 5 cm hfield ramps.
+protocol's spawn (the tile centre, x = 0) meets, with vertical faces (boxes), as the env's box tiles (envs/terrain.py).
 
 Parameters come from the play / eval layouts (mbc_rl.rollout.play_terrain -> configs.terrain). Every box stands on
 the floor plane at FLOOR_Z (the gaps' depth), so a gap is the floor showing through. Spawn platform: x in

@@ -52,14 +52,14 @@ def main(argv: list[str] | None = None) -> str:
              "Each shipped controller exported (`python -m mbc_rl.export --checkpoint resources/policies/go2_mbc/"
              "stage<k>.pt --out out/ctl<k>`) and run by `python -m mbc_rl.sim2sim` in C MuJoCo on box courses "
              "(vertical risers, straight along +x, mbc_rl/sim2sim/courses.py), beside MuJoCo-Warp's perception-failure "
-             "protocol (`python -m mbc_rl.eval --protocol perception-failure`: the same straight flights as one hfield of "
-             "0.02 m cells, risers within 2 cm of vertical). "
+             "protocol (`python -m mbc_rl.eval --protocol perception-failure`: the same straight flights, box geoms on "
+             "hfield blocks, envs/terrain.py). "
              "Success: no tilt > 1.3 rad, no stuck window (< 0.1 m in 2 s), no fault in the run; MXD: mean x "
              "displacement to the first failure (mbc_rl/metrics.py, both columns). Mode off = map dark from the first "
              "step (the protocol); on = map on; drop = dark from 5 s. MuJoCo-Warp numbers only where the protocol is "
              "the same (mode off).", "",
-             "What differs besides the simulator: the ground (box faces against 2 cm hfield ramps; MuJoCo-Warp keeps at "
-             "most 4 contacts per hfield pair), C MuJoCo runs the nominal robot (no mass / CoM / friction / motor-strength / Kp-Kd "
+             "What differs besides the simulator: the ground's extent (C MuJoCo's course is one lane of boxes per robot, "
+             "MuJoCo-Warp's a grid of tiles), C MuJoCo runs the nominal robot (no mass / CoM / friction / motor-strength / Kp-Kd "
              "randomization, no observation noise; the action delay is drawn per robot in controller.json's 0-20 ms "
              "and the map noise of Table 4 is on), and the export carries no VAE, so the PNG has no gate read-out. "
              "The blind stage-1 agent ignores the map, so its on / off / drop rows are the same run.", "",
