@@ -20,9 +20,10 @@ class DomainRandomizer:
         self.control = control
         self.sim = sim
         self.base_body = base_body
-        self.terrain_geoms = terrain_geoms  # every ground geom (hfield blocks) gets the env's friction
         self.rng = generator
         n, dev = sim.num_envs, sim.torch_device
+        # every ground geom (hfield blocks and boxes) gets the env's friction; a device index, not a list per write
+        self.terrain_geoms = torch.as_tensor(terrain_geoms, dtype=torch.long, device=dev)
         self.added_mass = torch.zeros(n, device=dev)
         self.com_offset = torch.zeros(n, 3, device=dev)
         self.friction = torch.full((n,), float(sim.default_geom_friction[terrain_geoms[0], 0]), device=dev)

@@ -316,8 +316,8 @@ class Terrain:
                         if self.hfield_heights is self.heights:
                             self.hfield_heights = self.heights.copy()
                         self.hfield_heights[block] = _under_boxes(h, hs)
-                        centre = [(r + 0.5) * cfg.tile_size] * 2 + [(c + 0.5) * cfg.tile_size] * 2 + [0.0, 0.0]
-                        box_list.append(np.asarray(boxes[0], dtype=np.float64).reshape(-1, 6) + centre)
+                        to_world = [(r + 0.5) * cfg.tile_size] * 2 + [(c + 0.5) * cfg.tile_size] * 2 + [0.0, 0.0]
+                        box_list.append(np.asarray(boxes[0], dtype=np.float64).reshape(-1, 6) + to_world)
                 centre = np.array([(r + 0.5) * cfg.tile_size, (c + 0.5) * cfg.tile_size])
                 self.tile_origins[r, c] = (*centre, float(self.height_at(centre)))
         # [K, 6] world extents (x0, x1, y0, y1, z0, z1) of the box geoms
