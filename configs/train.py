@@ -244,6 +244,9 @@ class GateCfg:
     use_vae: bool = True  # False: no familiarity test, I_i = 1 for every sample (plain action penalty; DESIGN.md)
     tau: float | None = None  # None: tau measured in stage 1 (the Method's max held-out error); a number overrides,
     #                           e.g. 0.08 = stage-2 table: Reconstruction threshold
+    edge_test: bool = True  # (ours) familiar also needs the tallest map edge <= edge_tau: E alone reads pits and
+    #                         highlands familiar (docs/experiments/2026-12-18_gate_study.md); False: the paper's test
+    edge_tau: float | None = None  # None: measured in stage 1 (max tallest edge of the held-out maps); a number, m
 
 
 @dataclass
@@ -296,6 +299,7 @@ class Stage2Cfg:
             "critic": dataclasses.asdict(self.percep_critic),
         }
         out["gate"] = {"mode": "vae" if g.use_vae else "always", "tau": g.tau, "regularizer": g.regularizer,
+                       "edge_test": g.edge_test, "edge_tau": g.edge_tau,
                        "action_penalty_coef": out["percep"]["algorithm"]["action_penalty_coef"]}
         out["blind_init"] = "pretrained" if self.blind_pretrained else "scratch"
         out["percep_critic_init"] = "blind" if self.percep_critic_from_blind else "scratch"

@@ -60,6 +60,7 @@ class LeggedEnv(VecEnv):
         sampler = TerrainHeightSampler(self.terrain, self.device)
         self.heightmap_sensor = HeightMapSensor(cfg.heightmap, sampler, num_envs, self.device,
                                                 noise=cfg.heightmap_noise, dt=self.dt, generator=self.rng)
+        self.heightmap_grid = (self.heightmap_sensor.nx, self.heightmap_sensor.ny)  # the maps' layout (edge test)
         self.perception = PerceptionFailure(cfg.perception_failure, num_envs, self.device, generator=self.rng)
         self.rewards = RewardManager(cfg.rewards, self.dt, num_envs, self.device)
         self._init_buffers()

@@ -7,7 +7,8 @@ Per control step (50 Hz), for N robots at once:
     a_percep = percep(o_t, h_t, a_blind)                      h_t = zeros when perception is down
     a_t      = a_blind + a_percep                             what the robot applies
     q_target = default_joint_pos + action_scale * clip(a_t, -clip_actions, clip_actions)
-    E_t      = VAE reconstruction error of h_t, familiar = E_t <= tau   (logged only: the gate acts in training)
+    E_t      = VAE reconstruction error of h_t, familiar = the gate's test (E_t <= tau, and the tallest edge <= edge_tau
+               when the checkpoint has one; logged only: the gate acts in training)
 
 `MbcController` holds a_percep_{t-1} per robot (`begin(n)`, `reset_envs(dones)`); the stateless network part is
 `DeployController` (mbc_rl/export.py writes it as TorchScript and ONNX). Sources: a stage-2 checkpoint (both agents),
@@ -29,6 +30,7 @@ from tensordict import TensorDict
 
 from configs.env import ControlCfg
 from mbc_rl.agent_obs import summed_action
+from mbc_rl.algorithms.perception_gate import PerceptionGate
 from mbc_rl.checkpoint import CHECKPOINT_FORMAT, MULTI_AGENT_FORMAT, POLICY_FORMAT, build_actor, load_blind_agent, \
     load_checkpoint, zero_obs
 from mbc_rl.modules.heightmap_vae import HeightmapVAE
@@ -145,10 +147,11 @@ class MbcController(Controller):
     """Both agents; the fed-back state is a_percep_{t-1} (`last_a_percep`)."""
 
     def __init__(self, deploy: DeployController, vae: HeightmapVAE, tau: float, obs_shapes: dict[str, tuple],
-                 source: str) -> None:
+                 source: str, edge_tau: float | None = None, grid: tuple[int, int] | None = None) -> None:
         super().__init__(deploy, obs_shapes, source)
         self.vae = vae.freeze()
         self.tau = float(tau)
+        self.gate = PerceptionGate(self.vae, self.tau, "vae", edge_tau=edge_tau, grid=grid)  # training's test
 
     @property
     def last_a_percep(self) -> torch.Tensor | None:
@@ -165,7 +168,7 @@ class MbcController(Controller):
         self.last_state = a_percep
         errors = self.vae.reconstruction_error(obs[HEIGHTMAP])
         return ControllerStep(actions=actions, a_blind=a_blind, a_percep=a_percep, joint_targets=targets,
-                              recon_error=errors, familiar=errors <= self.tau)
+                              recon_error=errors, familiar=self.gate.familiar(obs[HEIGHTMAP], errors))
 
 
 class PolicyController(Controller):
@@ -261,6 +264,7 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
     if fmt == MULTI_AGENT_FORMAT:
         policy = load_mbc_policy(path, device)
         tau = state["tau"] if state.get("tau") is not None else state["vae_tau"]
+        edge_tau = state.get("edge_tau")  # the gate stage 2 trained with (None: E alone)
         source = f"stage-2 checkpoint {path} (iteration {state['iter']})"
     elif fmt == POLICY_FORMAT:
         return load_policy_controller(state, path, device, control)
@@ -273,6 +277,7 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
         percep = _build_actor(train_cfg(stage=2).to_rsl_rl_dict()["percep"], obs, state["num_actions"], device,
                               zero_init_output=True)
         policy, tau = MbcDeployPolicy(blind.actor.eval(), percep).to(device).eval(), blind.tau
+        edge_tau = state.get("vae_edge_tau")
         source = f"stage-1 checkpoint {path} (iteration {state['iter']}; blind agent only)"
     else:
         raise ValueError(f"{path}: not an mbc checkpoint (format {fmt!r}; expected {MULTI_AGENT_FORMAT} from "
@@ -281,7 +286,9 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
         raise ValueError(f"{path} has no VAE threshold tau")
     vae = HeightmapVAE.from_state(state, device)
     deploy = DeployController(policy, control).to(device)
-    return MbcController(deploy, vae, tau, state["obs_shapes"], source=source)
+    grid = state.get("vae_map_grid")
+    return MbcController(deploy, vae, tau, state["obs_shapes"], source=source,
+                         edge_tau=edge_tau if grid is not None else None, grid=grid)
 
 
 def no_policy_message(log_dir: str = "logs") -> str:

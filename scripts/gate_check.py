@@ -3,7 +3,10 @@ height maps taken all over the tiles, on the clean map and on the sensor's noisy
 
 Maps are sampled at random points and headings on a grid with one column per type (rows at difficulty 0, 0.5 and
 1), the base at the nominal height above the ground below it: no robot, no policy, so the test sees the terrain
-alone. The gate asks for >= 0.9 familiar (E <= tau) on the stage-1 types and <= 0.2 on the types stage 1 never saw.
+alone. The gate asks for >= 0.9 familiar on the stage-1 types and <= 0.2 on the types stage 1 never saw. Each type
+reads the paper's test (E <= tau: `familiar`) and ours with the edge test (and tallest edge <= edge_tau:
+`familiar_edge`). edge_tau is the checkpoint's; a checkpoint from before the edge test gets it measured here, as the
+max tallest edge over the noisy maps of the stage-1 types (the value to pass as gate.edge_tau).
 
     python scripts/gate_check.py --checkpoint resources/policies/go2_mbc/stage2.pt --maps 2000
 """
@@ -19,6 +22,7 @@ from configs.terrain import HeightMapCfg, HeightNoiseCfg, TERRAIN_TYPES, Terrain
 from envs.heightmap import HeightMapSensor, TerrainHeightSampler
 from envs.terrain import Terrain
 from mbc_rl.controller import load_controller
+from mbc_rl.modules.heightmap_edges import tallest_edge
 
 STAGE1_TYPES = ("flat", "slope", "stairs_up", "stairs_down", "discrete")  # familiar: the VAE trained on these
 
@@ -42,17 +46,29 @@ def gate_check(checkpoint: str, maps: int, seed: int = 0) -> dict:
     terrain = Terrain(TerrainCfg(mix={k: 1.0 for k in TERRAIN_TYPES}, num_rows=3, num_cols=len(TERRAIN_TYPES),
                                  border_size=2.0, seed=seed))
     sampler = TerrainHeightSampler(terrain, "cpu")
-    out = {"checkpoint": checkpoint, "tau": controller.tau, "maps_per_type": maps, "types": {}}
+    sensor = HeightMapSensor(HeightMapCfg(), sampler, maps, "cpu")
+    grid, names = (sensor.nx, sensor.ny), terrain.tile_names[0]
+    per_kind = {}
     for kind, noisy in (("clean", False), ("noisy", True)):
         gen = torch.Generator().manual_seed(seed)
         sensor = HeightMapSensor(HeightMapCfg(), sampler, maps, "cpu", noise=HeightNoiseCfg(enabled=noisy), generator=gen)
-        per_type = sample_maps(terrain, sensor, maps, torch.Generator().manual_seed(seed), noisy)
-        for name, m in zip(terrain.tile_names[0], per_type):
+        per_kind[kind] = sample_maps(terrain, sensor, maps, torch.Generator().manual_seed(seed), noisy)
+    edges = {kind: [tallest_edge(m, grid) for m in per_type] for kind, per_type in per_kind.items()}
+    edge_tau, source = controller.gate.edge_tau, "checkpoint"
+    if edge_tau is None:  # from before the edge test: stage 1's threshold rule on this grid's stage-1 types
+        edge_tau = max(d.max().item() for name, d in zip(names, edges["noisy"]) if name in STAGE1_TYPES)
+        source = "measured here: max over the stage-1 types' noisy maps"
+    out = {"checkpoint": checkpoint, "tau": controller.tau, "edge_tau": edge_tau, "edge_tau_source": source,
+           "maps_per_type": maps, "types": {}}
+    for kind, per_type in per_kind.items():
+        for name, m, d in zip(names, per_type, edges[kind]):
             with torch.no_grad():
                 e = controller.vae.reconstruction_error(m)
             row = out["types"].setdefault(name, {"stage1_type": name in STAGE1_TYPES})
-            row[kind] = {"familiar": (e <= controller.tau).float().mean().item(), "E_median": e.median().item(),
-                         "E_p90": e.quantile(0.9).item()}
+            row[kind] = {"familiar": (e <= controller.tau).float().mean().item(),
+                         "familiar_edge": ((e <= controller.tau) & (d <= edge_tau)).float().mean().item(),
+                         "E_median": e.median().item(), "E_p90": e.quantile(0.9).item(),
+                         "edge_median": d.median().item()}
     return out
 
 

@@ -37,6 +37,7 @@ class FakeLeggedEnv(VecEnv):
     def __init__(self, num_envs: int = 8, device: str = "cpu", max_episode_length: int = 16, seed: int = 0) -> None:
         self.num_envs = num_envs
         self.num_actions = 12
+        self.heightmap_grid = GRID
         self.device = torch.device(device)
         self.max_episode_length = max_episode_length
         self.cfg = {"name": "fake"}

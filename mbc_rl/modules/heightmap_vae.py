@@ -7,7 +7,8 @@ terrain. In stage 2 the VAE is frozen and E_i <= tau marks a map as familiar.
 `HeightmapVAE` is the network; `HeightmapVAETrainer` trains it from each rollout's height maps and measures tau on
 envs it never trains on (a fixed random subset: "held-out" maps from the same terrain mix). On several ranks
 (`multi_gpu_cfg`, rsl-rl's dict) every step averages the gradients over the ranks and tau is the max over all ranks'
-held-out maps, so every rank holds the same VAE and the same tau.
+held-out maps, so every rank holds the same VAE and the same tau. Beside tau the trainer measures edge_tau, the
+largest tallest-edge D_i (mbc_rl/modules/heightmap_edges.py) over the same held-out maps: the gate's second test.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import torch
 import torch.nn as nn
 
 from mbc_rl.distributed import all_gather_cat, average_gradients
+from mbc_rl.modules.heightmap_edges import tallest_edge
 from mbc_rl.optim import make_optimizer
 from rsl_rl.modules import MLP
 
@@ -74,7 +76,8 @@ class HeightmapVAE(nn.Module):
 
 
 class HeightmapVAETrainer:
-    """Adam on the rollout's height maps each iteration; a ring buffer of held-out maps; tau = their max error."""
+    """Adam on the rollout's height maps each iteration; a ring buffer of held-out maps; tau = their max error and
+    edge_tau = their max tallest edge (when the maps' `grid` is known)."""
 
     def __init__(
         self,
@@ -92,6 +95,7 @@ class HeightmapVAETrainer:
         tau_paper: float = 0.08,
         seed: int = 0,
         multi_gpu_cfg: dict | None = None,
+        grid: tuple[int, int] | None = None,
     ) -> None:
         if num_envs < 2:
             raise ValueError("the VAE needs at least 2 envs: one to train on and one held out")
@@ -115,7 +119,9 @@ class HeightmapVAETrainer:
         self.buffer = torch.zeros(holdout_capacity, vae.config["input_dim"], device=self.device)
         self.buffer_count = 0
         self.buffer_next = 0
+        self.grid = tuple(grid) if grid is not None else None
         self.tau: float | None = None
+        self.edge_tau: float | None = None
         self.tau_stats: dict[str, float] = {}
 
     def update(self, heightmaps: torch.Tensor) -> dict[str, float]:
@@ -155,18 +161,24 @@ class HeightmapVAETrainer:
 
     @torch.no_grad()
     def compute_tau(self) -> float | None:
-        """tau = max reconstruction error over the held-out buffer, of every rank (None until a map was seen)."""
+        """tau = max reconstruction error over the held-out buffer, of every rank (None until a map was seen); with a
+        grid, edge_tau = max tallest edge over the same maps."""
         self.vae.eval()
         maps = self.buffer[: self.buffer_count]
         errors = torch.cat([self.vae.reconstruction_error(chunk) for chunk in maps.split(self.mini_batch_size)]) \
             if self.buffer_count else torch.zeros(0, device=self.device)
+        edges = tallest_edge(maps, self.grid) if self.grid is not None else None
         if self.world_size > 1:  # all ranks' held-out maps: the same tau and statistics everywhere
             errors = all_gather_cat(errors)
+            edges = all_gather_cat(edges) if edges is not None else None
         if errors.numel() == 0:
             return self.tau
         self.tau = errors.max().item()
         self.tau_stats = {"tau": self.tau, "holdout_mean": errors.mean().item(),
                           "holdout_p99": torch.quantile(errors, 0.99).item(), "holdout_maps": float(errors.numel())}
+        if edges is not None:
+            self.edge_tau = edges.max().item()
+            self.tau_stats.update(edge_tau=self.edge_tau, edge_p99=torch.quantile(edges, 0.99).item())
         return self.tau
 
     def state_dict(self) -> dict:
@@ -177,6 +189,8 @@ class HeightmapVAETrainer:
             "vae_tau": self.tau,
             "vae_tau_paper": self.tau_paper,
             "vae_tau_stats": dict(self.tau_stats),
+            "vae_edge_tau": self.edge_tau,
+            "vae_map_grid": self.grid,
             "vae_holdout_mask": self.holdout_mask.cpu(),
         }
 
@@ -185,6 +199,7 @@ class HeightmapVAETrainer:
         if load_optimizer:
             self.optimizer.load_state_dict(state["vae_optimizer_state_dict"])
         self.tau = state["vae_tau"]
+        self.edge_tau = state.get("vae_edge_tau")  # None in checkpoints from before the edge test
         self.tau_stats = dict(state.get("vae_tau_stats", {}))
         mask = state["vae_holdout_mask"]
         if mask.shape == self.holdout_mask.shape:  # same envs: keep the held-out set disjoint from training

@@ -65,7 +65,8 @@ class MultiAgentRunner(RoaRunner):
         self.vae.freeze()  # a fixed familiarity test in stage 2, never trained
         # Without the VAE gate, the VAE only reports errors, and only once a stage-1 one is loaded
         mode = self.cfg["gate"]["mode"]
-        self.gate = PerceptionGate(self.vae if mode == "vae" else None, tau=None, mode=mode)
+        self.gate = PerceptionGate(self.vae if mode == "vae" else None, tau=None, mode=mode,
+                                   grid=getattr(self.env, "heightmap_grid", None))
         self.gate_stats = GateStatistics(len(TERRAIN_TYPES), self.device)
         self.tile_types = tile_type_table(self.env)  # for the per-terrain gate logs
 
@@ -109,10 +110,24 @@ class MultiAgentRunner(RoaRunner):
         if configured is None and state["vae_tau"] is None:
             raise ValueError(f"{source} has no measured tau (stage 1 never saw held-out maps); set gate.tau")
         self.gate.tau = float(configured if configured is not None else state["vae_tau"])
+        self.gate.set_edge_tau(self.stage1_edge_tau(state, source))
         self.stage1_info = {"checkpoint": source, "iteration": state["iter"], "tau_measured": state["vae_tau"],
                             "tau_paper": state.get("vae_tau_paper"), "tau_source": "config" if configured is not None
-                            else "stage1"}
+                            else "stage1", "edge_tau_measured": state.get("vae_edge_tau")}
         self.initialized_from = source or "stage1"
+
+    def stage1_edge_tau(self, state: dict, source: str) -> float | None:
+        """The edge test's threshold: gate.edge_tau, else the one stage 1 measured (None: the test is off)."""
+        gate = self.cfg["gate"]
+        if gate["mode"] != "vae" or not gate.get("edge_test", False):
+            return None
+        if gate.get("edge_tau") is not None:
+            return float(gate["edge_tau"])
+        if state.get("vae_edge_tau") is None:
+            raise ValueError(f"{source} has no measured edge_tau (a stage-1 run from before the edge test): set "
+                             "gate.edge_tau (python scripts/gate_check.py --checkpoint <it> measures it on stage-1 "
+                             "maps) or gate.edge_test=false (the paper's E-only test)")
+        return float(state["vae_edge_tau"])
 
     def _copy_blind_critic(self) -> None:
         blind_groups, percep_groups = self.cfg["obs_groups"]["critic"], self.cfg["percep"]["obs_groups"]["critic"]
@@ -175,6 +190,8 @@ class MultiAgentRunner(RoaRunner):
         out = {f"Gate/{k}": v for k, v in gate.items()}
         if self.gate.tau is not None:
             out["Gate/tau"] = self.gate.tau
+        if self.gate.edge_tau is not None:
+            out["Gate/edge_tau"] = self.gate.edge_tau
         out.update({"LearningRate/blind": self.alg.learning_rate, "LearningRate/percep": self.percep_alg.learning_rate})
         return {**out, **super().iteration_scalars()}
 
@@ -187,7 +204,8 @@ class MultiAgentRunner(RoaRunner):
                 "vae_config": dict(self.vae.config), "vae_state_dict": self.vae.state_dict(),
                 "vae_tau": self.vae_trainer.tau, "vae_tau_paper": self.vae_trainer.tau_paper,
                 "vae_tau_stats": dict(self.vae_trainer.tau_stats),
-                "tau": self.gate.tau, "gate_mode": self.gate.mode, "stage1": dict(self.stage1_info)}
+                "tau": self.gate.tau, "edge_tau": self.gate.edge_tau, "vae_map_grid": self.gate.grid,
+                "gate_mode": self.gate.mode, "stage1": dict(self.stage1_info)}
 
     def format_error(self, source: str, fmt) -> str:
         return (f"{source} is not a stage-2 checkpoint (format {fmt!r}); a stage-1 checkpoint starts stage 2 through "
@@ -201,6 +219,7 @@ class MultiAgentRunner(RoaRunner):
         self.vae.freeze()
         self.vae_trainer.tau, self.vae_trainer.tau_stats = loaded["vae_tau"], dict(loaded["vae_tau_stats"])
         self.gate.tau = loaded["tau"]
+        self.gate.set_edge_tau(loaded.get("edge_tau"))  # None in stage-2 runs from before the edge test
         self.stage1_info = dict(loaded["stage1"])
         if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
             self.gate.vae = self.vae

@@ -30,7 +30,8 @@ class RoaRunner(PolicyRunner):
         self.heightmap_key = vae_cfg["heightmap_key"]
         self.vae = HeightmapVAE(obs[self.heightmap_key].shape[-1], **vae_cfg["model"]).to(self.device)
         self.vae_trainer = HeightmapVAETrainer(self.vae, self.env.num_envs, self.device, **vae_cfg["trainer"],
-                                               multi_gpu_cfg=self.cfg["multi_gpu"])
+                                               multi_gpu_cfg=self.cfg["multi_gpu"],
+                                               grid=getattr(self.env, "heightmap_grid", None))
 
     def broadcast_parameters(self) -> None:
         """Rank 0's networks on every rank before training: the agents and the VAE."""
@@ -56,6 +57,7 @@ class RoaRunner(PolicyRunner):
             self._log_scalars(self.current_learning_iteration - 1, {
                 "VAE/tau": stats["tau"], "VAE/tau_paper": self.vae_trainer.tau_paper,
                 "VAE/holdout_error_mean": stats["holdout_mean"], "VAE/holdout_error_p99": stats["holdout_p99"],
+                **({"VAE/edge_tau": stats["edge_tau"]} if "edge_tau" in stats else {}),
             })
 
     def checkpoint_state(self) -> dict:
