@@ -20,3 +20,10 @@ def test_gate_check_reads_every_type_and_tells_gaps_from_stairs(one_thread):
         assert types["stairs_up"][name]["familiar"] >= 0.9  # the VAE trained on stairs: familiar
         assert types["gap"][name]["familiar"] <= 0.5  # a 1 m deep gap in view is not
     assert types["flat"]["clean"]["E_median"] < types["flat"]["noisy"]["E_median"]  # noise alone raises E
+    # stage2.pt predates the edge test: its threshold is measured here, on the stage-1 types' maps
+    assert out["edge_tau_source"].startswith("measured") and 0.15 < out["edge_tau"] < 0.3
+    for name, row in types.items():
+        assert row["noisy"]["familiar_edge"] <= row["noisy"]["familiar"]  # both tests: never more familiar
+        if row["stage1_type"]:
+            assert row["noisy"]["familiar_edge"] == 1.0  # the threshold's own maps (and their like) pass
+    assert types["pit"]["noisy"]["familiar_edge"] < types["pit"]["noisy"]["familiar"] - 0.1
