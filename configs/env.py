@@ -131,6 +131,10 @@ class RewardCfg:
     foot_contact_force: float = 1.0  # N: a foot above this is in contact (feet_air_time; legged_gym)
     air_time_target: float = 0.5  # s: feet_air_time rewards swings longer than this (legged_gym)
     swing_height_target: float = 0.10  # m above the ground below the foot (feet_clearance): clears 0.08 m risers
+    # (ours) feet_clearance measures from the highest ground within this many m ahead of the foot (along the base
+    # heading, every 0.05 m): a foot nearing a riser must rise above its nose, where the ground right below the foot
+    # (0, the default) asks it to clear the lower tread only
+    swing_lookahead: float = 0.0
     # (ours; legged_gym and extreme-parkour, whose set the table is) clip each living step's total at 0, the termination
     # charged after the clip: unclipped, a robot pressing its head on a riser pays -0.4 a step (collision -20 x dt)
     # and a fall only -0.1 once, so ending the episode paid (DESIGN.md, "Pricing a fall")

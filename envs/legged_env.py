@@ -121,6 +121,8 @@ class LeggedEnv(VecEnv):
         self.touchdown = torch.zeros(n, 4, dtype=torch.bool, device=dev)
         # swing height, kept only when feet_clearance is weighted: the feet's xy at the last step's reward
         self._track_clearance = "feet_clearance" in self.rewards.scales
+        steps = int(round(self.cfg.rewards.swing_lookahead / 0.05))
+        self._lookahead_offsets = torch.arange(steps + 1, device=self.device, dtype=torch.float32) * 0.05
         self.last_foot_xy = torch.zeros(n, 4, 2, **f32)
         self.foot_speed_xy = torch.zeros(n, 4, **f32)
 
@@ -265,7 +267,7 @@ class LeggedEnv(VecEnv):
         self.reset_buf = fell | self.time_out_buf
 
     def _reward_state(self) -> RewardState:
-        clearance = self.foot_clearance() if self._track_clearance else None
+        clearance = self.foot_clearance(lookahead=True) if self._track_clearance else None
         heading_vel = self.lin_vel_in_heading_frame() if self.cfg.rewards.tracking_frame == "heading" else None
         return RewardState(
             base_lin_vel=self.base_lin_vel, base_ang_vel=self.base_ang_vel,
@@ -401,8 +403,13 @@ class LeggedEnv(VecEnv):
         v, c, s = self.sim.qvel[:, 0:2], torch.cos(self.heading_target), torch.sin(self.heading_target)
         return torch.stack([c * v[:, 0] + s * v[:, 1], c * v[:, 1] - s * v[:, 0]], dim=1)
 
-    def foot_clearance(self) -> torch.Tensor:
-        """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift
-        in swing (a blind robot climbs a step only if it lifts its feet above the riser)."""
+    def foot_clearance(self, lookahead: bool = False) -> torch.Tensor:
+        """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift in
+        swing (a blind robot climbs a step only if it lifts its feet above the riser). `lookahead` (the reward's):
+        the ground is the highest within `rewards.swing_lookahead` ahead of the foot, along the base heading."""
         feet = self.sim.geom_xpos[:, self._foot_geom_ids]
-        return feet[..., 2] - self.foot_radius - self.heightmap_sensor.sampler.heights(feet[..., :2])
+        ahead = self._lookahead_offsets if lookahead else self._lookahead_offsets[:1]  # [K] m, 0 first
+        heading = torch.stack([torch.cos(self.yaw), torch.sin(self.yaw)], dim=1)  # [N, 2]
+        points = feet[:, :, None, :2] + ahead[None, None, :, None] * heading[:, None, None, :]  # [N, 4, K, 2]
+        ground = self.heightmap_sensor.sampler.heights(points).amax(dim=2)
+        return feet[..., 2] - self.foot_radius - ground

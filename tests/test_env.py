@@ -229,7 +229,7 @@ def test_standing_on_flat_ground_for_5s():
 def test_go2_rests_on_stair_treads():
     overrides = {**SMALL_TERRAIN, "terrain.mix": {"stairs_up": 1.0}, "terrain.difficulty": 1.0,
                  "terrain.curriculum": False, "randomization.push_vel_xy": 0.0, "init_state.spawn_xy_range": 0.0,
-                 "init_state.joint_pos_range": (1.0, 1.0)}
+                 "init_state.joint_pos_range": (1.0, 1.0), "rewards.swing_lookahead": 0.1}
     env = envs.make_env("go2_mbc", num_envs=4, device="cpu", **overrides)
     # put each robot on the steps, 1.1 m from its tile centre (past the spawn platform)
     xy = env.origins[:, :2] + torch.tensor([1.1, 0.0])
@@ -246,6 +246,24 @@ def test_go2_rests_on_stair_treads():
     # the env's own clearance reads the same ground (its hfield sampler) and the model's foot radius
     torch.testing.assert_close(env.foot_clearance(), feet[..., 2] - radius - tread, atol=2e-3, rtol=0)
     assert env.foot_clearance().abs().max() < 0.01, "a resting foot is on its tread"
+    # the reward's clearance looks 0.1 m ahead along the heading (every 0.05 m): measured from the next tread up
+    yaw = roll_pitch_yaw(env.base_quat)[2]
+    heading = torch.stack([torch.cos(yaw), torch.sin(yaw)], dim=1)[:, None, :]
+    ahead = lambda f: torch.stack([torch.as_tensor(env.terrain.height_at((f[..., :2] + d * heading).numpy()),  # noqa
+                                                   dtype=torch.float32) for d in (0.0, 0.05, 0.1)]).amax(dim=0)
+    torch.testing.assert_close(env.foot_clearance(lookahead=True), feet[..., 2] - radius - ahead(feet), atol=2e-3,
+                               rtol=0)
+    # a foot held 2 cm above a tread, 3 cm before the riser up ahead of it, reads 2 cm without and 2 cm - rise with
+    line = xy[:1] + torch.linspace(0.0, 2.0, 401)[:, None] * heading[0]  # every 5 mm along the heading
+    h = torch.as_tensor(env.terrain.height_at(line.numpy()), dtype=torch.float32)
+    k = int(torch.nonzero(h > h[0] + 0.05)[0])  # just past the first riser up (its face within 1 cm before)
+    rise = (h[k + 8] - h[k - 8]).item()
+    held = feet.clone()
+    held[0, :, :2] = line[k - 8]
+    held[0, :, 2] = h[k - 8] + radius + 0.02
+    env.sim.geom_xpos[:, env.foot_geoms] = held
+    assert env.foot_clearance()[0] == pytest.approx(torch.full((4,), 0.02), abs=2e-3)
+    assert env.foot_clearance(lookahead=True)[0] == pytest.approx(torch.full((4,), 0.02 - rise), abs=2e-3)
     r, p, _ = roll_pitch_yaw(env.base_quat)
     assert r.abs().max() < 0.5 and p.abs().max() < 0.5
 
