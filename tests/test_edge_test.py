@@ -111,3 +111,23 @@ def test_stage2_takes_edge_tau_from_stage1_or_the_config(stage1_path, tmp_path):
     controller = load_controller(stage1_path)
     assert controller.gate.edge_tau == state["vae_edge_tau"]
     assert load_controller(tmp_path / "model_9.pt").gate.edge_tau is None
+
+
+def test_a_stage2_file_keeps_its_edge_tau_and_the_config_can_add_one(stage1_path, tmp_path):
+    first = make_runner(stage1_path, log_dir=tmp_path / "run")
+    first.save(str(tmp_path / "s2.pt"))
+    saved = ckpt.load_checkpoint(tmp_path / "s2.pt")
+    assert saved["edge_tau"] == first.gate.edge_tau is not None and tuple(saved["vae_map_grid"]) == GRID
+    resumed = make_runner(None)
+    resumed.load(str(tmp_path / "s2.pt"))
+    assert resumed.gate.edge_tau == first.gate.edge_tau
+    ckpt.atomic_save({**saved, "edge_tau": None}, tmp_path / "old.pt")  # a run from before the edge test
+    old = make_runner(None)
+    old.load(str(tmp_path / "old.pt"))
+    assert old.gate.edge_tau is None  # E alone, as it trained (the runner says how to add the test)
+    added = make_runner(None, gate__edge_tau=0.3)
+    added.load(str(tmp_path / "old.pt"))
+    assert added.gate.edge_tau == 0.3
+    off = make_runner(None, gate__edge_test=False)
+    off.load(str(tmp_path / "s2.pt"))
+    assert off.gate.edge_tau is None

@@ -27,3 +27,17 @@ def test_gate_check_reads_every_type_and_tells_gaps_from_stairs(one_thread):
         if row["stage1_type"]:
             assert row["noisy"]["familiar_edge"] == 1.0  # the threshold's own maps (and their like) pass
     assert types["pit"]["noisy"]["familiar_edge"] < types["pit"]["noisy"]["familiar"] - 0.1
+
+
+def test_gate_rollout_reads_the_runners_rates_and_the_edge_test_only_lowers_them(one_thread):
+    from scripts.gate_rollout import gate_rollout
+
+    args = dict(checkpoint="resources/policies/go2_mbc/stage2.pt", num_envs=8, rollouts=1, device="cpu", env_set=[])
+    paper = gate_rollout(**args, edge_tau=None, edge_test=False)
+    strict = gate_rollout(**args, edge_tau=0.01, edge_test=True)  # any edge taller than 1 cm is new
+    assert paper["edge_tau"] is None and strict["edge_tau"] == 0.01 and paper["tau"] == pytest.approx(0.0161, abs=1e-4)
+    assert paper["rate_by_type"].keys() == strict["rate_by_type"].keys() and len(paper["rate_by_type"]) >= 2
+    assert sum(paper["share_by_type"].values()) == pytest.approx(1.0)
+    for t, rate in paper["rate_by_type"].items():
+        assert 0.0 <= strict["rate_by_type"][t] <= rate <= 1.0  # the same rollout (seeded): one more condition
+    assert strict["rate"] < paper["rate"]

@@ -129,6 +129,18 @@ class MultiAgentRunner(RoaRunner):
                              "maps) or gate.edge_test=false (the paper's E-only test)")
         return float(state["vae_edge_tau"])
 
+    def restored_edge_tau(self, loaded: dict, source: str) -> float | None:
+        """A stage-2 file's edge_tau; gate.edge_tau, if set, wins (e.g. to add the test to a run from before it)."""
+        gate = self.cfg["gate"]
+        if gate["mode"] != "vae" or not gate.get("edge_test", False):
+            return None
+        if gate.get("edge_tau") is not None:
+            return float(gate["edge_tau"])
+        if loaded.get("edge_tau") is None:
+            print(f"[gate] {source} has no edge_tau (a run from before the edge test): the gate reads E alone; set "
+                  "gate.edge_tau to add the edge test")
+        return loaded.get("edge_tau")
+
     def _copy_blind_critic(self) -> None:
         blind_groups, percep_groups = self.cfg["obs_groups"]["critic"], self.cfg["percep"]["obs_groups"]["critic"]
         if blind_groups != percep_groups or self.cfg["critic"] != self.cfg["percep"]["critic"]:
@@ -219,7 +231,7 @@ class MultiAgentRunner(RoaRunner):
         self.vae.freeze()
         self.vae_trainer.tau, self.vae_trainer.tau_stats = loaded["vae_tau"], dict(loaded["vae_tau_stats"])
         self.gate.tau = loaded["tau"]
-        self.gate.set_edge_tau(loaded.get("edge_tau"))  # None in stage-2 runs from before the edge test
+        self.gate.set_edge_tau(self.restored_edge_tau(loaded, source))
         self.stage1_info = dict(loaded["stage1"])
         if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
             self.gate.vae = self.vae
