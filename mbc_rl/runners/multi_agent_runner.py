@@ -110,36 +110,29 @@ class MultiAgentRunner(RoaRunner):
         if configured is None and state["vae_tau"] is None:
             raise ValueError(f"{source} has no measured tau (stage 1 never saw held-out maps); set gate.tau")
         self.gate.tau = float(configured if configured is not None else state["vae_tau"])
-        self.gate.set_edge_tau(self.stage1_edge_tau(state, source))
+        self.gate.set_edge_tau(self.edge_tau(state.get("vae_edge_tau"), source, new_run=True))
         self.stage1_info = {"checkpoint": source, "iteration": state["iter"], "tau_measured": state["vae_tau"],
                             "tau_paper": state.get("vae_tau_paper"), "tau_source": "config" if configured is not None
                             else "stage1", "edge_tau_measured": state.get("vae_edge_tau")}
         self.initialized_from = source or "stage1"
 
-    def stage1_edge_tau(self, state: dict, source: str) -> float | None:
-        """The edge test's threshold: gate.edge_tau, else the one stage 1 measured (None: the test is off)."""
+    def edge_tau(self, measured: float | None, source: str, new_run: bool) -> float | None:
+        """The edge test's threshold: gate.edge_tau, else the file's (stage 1's measurement, or the one a stage-2 run
+        trained with); None when the test is off. A new run from a stage-1 file without one stops with the fix; a
+        stage-2 file from before the test goes on with E alone, as it trained."""
         gate = self.cfg["gate"]
         if gate["mode"] != "vae" or not gate.get("edge_test", False):
             return None
         if gate.get("edge_tau") is not None:
             return float(gate["edge_tau"])
-        if state.get("vae_edge_tau") is None:
+        if measured is None and new_run:
             raise ValueError(f"{source} has no measured edge_tau (a stage-1 run from before the edge test): set "
                              "gate.edge_tau (python scripts/gate_check.py --checkpoint <it> measures it on stage-1 "
                              "maps) or gate.edge_test=false (the paper's E-only test)")
-        return float(state["vae_edge_tau"])
-
-    def restored_edge_tau(self, loaded: dict, source: str) -> float | None:
-        """A stage-2 file's edge_tau; gate.edge_tau, if set, wins (e.g. to add the test to a run from before it)."""
-        gate = self.cfg["gate"]
-        if gate["mode"] != "vae" or not gate.get("edge_test", False):
-            return None
-        if gate.get("edge_tau") is not None:
-            return float(gate["edge_tau"])
-        if loaded.get("edge_tau") is None:
+        if measured is None:
             print(f"[gate] {source} has no edge_tau (a run from before the edge test): the gate reads E alone; set "
                   "gate.edge_tau to add the edge test")
-        return loaded.get("edge_tau")
+        return measured
 
     def _copy_blind_critic(self) -> None:
         blind_groups, percep_groups = self.cfg["obs_groups"]["critic"], self.cfg["percep"]["obs_groups"]["critic"]
@@ -231,7 +224,7 @@ class MultiAgentRunner(RoaRunner):
         self.vae.freeze()
         self.vae_trainer.tau, self.vae_trainer.tau_stats = loaded["vae_tau"], dict(loaded["vae_tau_stats"])
         self.gate.tau = loaded["tau"]
-        self.gate.set_edge_tau(self.restored_edge_tau(loaded, source))
+        self.gate.set_edge_tau(self.edge_tau(loaded.get("edge_tau"), source, new_run=False))
         self.stage1_info = dict(loaded["stage1"])
         if self.stage1_info:  # the run started from a stage-1 VAE: it reports errors in every gate mode
             self.gate.vae = self.vae
