@@ -32,35 +32,33 @@ NEW_TYPES = ("pit", "highland", "gap", "pillars")  # the bar: unfamiliar
 
 
 class RowGateRunner(MultiAgentRunner):
-    """The stage-2 runner whose gate statistics group by (terrain type, difficulty row) as well as by type."""
+    """The stage-2 runner whose gate statistics group by (terrain type, difficulty row): its env_tile_types names
+    the cell, so the one `GateStatistics` the runner fills per step holds both the per-type and the per-row sums."""
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.num_rows = self.env.curriculum.num_rows
-        self.row_stats = GateStatistics(len(TERRAIN_TYPES) * self.num_rows, self.device)
+        self.gate_stats = GateStatistics(len(TERRAIN_TYPES) * self.num_rows, self.device)
 
-    def begin_iteration(self, it: int) -> None:
-        super().begin_iteration(it)
-        self.row_stats.reset()
+    def env_tile_types(self) -> torch.Tensor:
+        return super().env_tile_types() * self.num_rows + self.env.curriculum.levels
 
-    def act(self, obs):
-        out = super().act(obs)
-        gate, errors = self.gate(obs[self.heightmap_key])  # the same test on the same maps (deterministic)
-        groups = self.env_tile_types() * self.num_rows + self.env.curriculum.levels
-        self.row_stats.add(gate, errors, self.percep_alg.actor.output_mean, groups)
-        return out
-
-    def rates_by_row(self) -> dict[str, dict[str, float]]:
-        """{type: {"row <r> (difficulty <d>)": familiar rate}} for the (type, row) cells robots visited."""
-        names = [f"{t}@{r}" for t in TERRAIN_TYPES for r in range(self.num_rows)]
-        summary, out = self.row_stats.summary(names), {}
-        difficulty = self.env.terrain.tile_difficulty
+    def rates(self) -> dict:
+        """The familiar rate overall, per type (with its share of samples) and per (type, row) cell visited."""
+        sums = self.gate_stats.sums[:, 0].view(len(TERRAIN_TYPES), self.num_rows)  # column 0: sum of I_i
+        counts = self.gate_stats.counts.view(len(TERRAIN_TYPES), self.num_rows)
+        total, terrain = counts.sum().item(), self.env.terrain
+        out = {"rate": sums.sum().item() / total, "rate_by_type": {}, "share_by_type": {}, "rate_by_row": {}}
         for t_id, t in enumerate(TERRAIN_TYPES):
-            cols = [c for c in range(self.env.terrain.num_cols) if self.env.terrain.tile_type_ids[0, c] == t_id]
-            for r in range(self.num_rows):
-                if f"rate/{t}@{r}" in summary:
-                    d = float(difficulty[r, cols[0]]) if cols else float("nan")
-                    out.setdefault(t, {})[f"row {r} (difficulty {d:.2f})"] = round(summary[f"rate/{t}@{r}"], 3)
+            n = counts[t_id].sum().item()
+            if n == 0:
+                continue
+            out["rate_by_type"][t] = sums[t_id].sum().item() / n
+            out["share_by_type"][t] = n / total
+            col = next(c for c in range(terrain.num_cols) if terrain.tile_type_ids[0, c] == t_id)
+            out["rate_by_row"][t] = {f"row {r} (difficulty {float(terrain.tile_difficulty[r, col]):.2f})":
+                                     round(sums[t_id, r].item() / counts[t_id, r].item(), 3)
+                                     for r in range(self.num_rows) if counts[t_id, r] > 0}
         return out
 
 
@@ -84,13 +82,11 @@ def gate_rollout(checkpoint: str, num_envs: int, rollouts: int, device: str, env
         obs = runner.collect_rollout(obs)
         for alg in runner.agents:
             alg.storage.clear()
-    summary = runner.gate_stats.summary(TERRAIN_TYPES)
-    rates = {t: summary.get(f"rate/{t}") for t in TERRAIN_TYPES if f"rate/{t}" in summary}
+    out = runner.rates()
+    rates = out["rate_by_type"]
     return {"checkpoint": checkpoint, "robots": num_envs, "rollouts": rollouts,
             "steps_per_rollout": train["num_steps_per_env"], "tau": runner.gate.tau, "edge_tau": runner.gate.edge_tau,
-            "rate": summary["rate"], "rate_by_type": rates,
-            "share_by_type": {t: summary[f"share/{t}"] for t in rates}, "rate_by_row": runner.rates_by_row(),
-            "bar_met": all(rates[t] >= 0.9 for t in STAGE1_TYPES if t in rates)
+            **out, "bar_met": all(rates[t] >= 0.9 for t in STAGE1_TYPES if t in rates)
             and all(rates[t] <= 0.2 for t in NEW_TYPES if t in rates)}
 
 
