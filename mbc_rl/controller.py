@@ -150,8 +150,11 @@ class MbcController(Controller):
                  source: str, edge_tau: float | None = None, grid: tuple[int, int] | None = None) -> None:
         super().__init__(deploy, obs_shapes, source)
         self.vae = vae.freeze()
-        self.tau = float(tau)
-        self.gate = PerceptionGate(self.vae, self.tau, "vae", edge_tau=edge_tau, grid=grid)  # training's test
+        self.gate = PerceptionGate(self.vae, float(tau), "vae", edge_tau=edge_tau, grid=grid)  # training's test
+
+    @property
+    def tau(self) -> float:
+        return self.gate.tau
 
     @property
     def last_a_percep(self) -> torch.Tensor | None:

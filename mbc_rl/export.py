@@ -173,6 +173,7 @@ def metadata(controller: Controller, task: str = "go2_mbc") -> dict:
         "policy_dt_s": cfg.sim.dt * cfg.sim.decimation,
         "heightmap_update_period_s": noise.update_period_s,
         "vae_tau": controller.tau,
+        "vae_edge_tau": getattr(getattr(controller, "gate", None), "edge_tau", None),  # None: E alone (or no VAE)
         "onnx_opset": ONNX_OPSET,
     }
 
