@@ -41,11 +41,11 @@ import time
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
 from configs.terrain import TERRAIN_TYPES, HeightMapCfg, HeightNoiseCfg, TerrainCfg, stage1
 from envs.heightmap import HeightMapSensor, TerrainHeightSampler
 from envs.terrain import Terrain
+from mbc_rl.modules.heightmap_edges import tallest_edge
 from mbc_rl.modules.heightmap_vae import HeightmapVAE
 
 STAGE1_TYPES = ("slope", "stairs_up", "stairs_down", "discrete")  # configs.terrain.STAGE1_MIX
@@ -144,19 +144,6 @@ def trimmed_mean(sq: torch.Tensor, drop: float) -> torch.Tensor:
     return sq.sort(dim=1).values[:, :keep].mean(dim=1)
 
 
-def median_step(maps: torch.Tensor, nx: int, ny: int, chunk: int = 10000) -> torch.Tensor:
-    """(e): the largest |difference| [N] between neighbouring points (along the grid's axes) of the map after a 3x3
-    median filter over the full windows only (a 17 x 11 grid): an isolated spike never survives the median, a riser,
-    box, pit or pillar edge does, so this reads the tallest edge in view."""
-    out = []
-    for m in maps.split(chunk):
-        med = F.unfold(m.view(-1, 1, nx, ny), 3).median(dim=1).values.view(-1, nx - 2, ny - 2)
-        dx = (med[:, 1:, :] - med[:, :-1, :]).abs().amax(dim=(1, 2))
-        dy = (med[:, :, 1:] - med[:, :, :-1]).abs().amax(dim=(1, 2))
-        out.append(torch.maximum(dx, dy))
-    return torch.cat(out)
-
-
 def familiar(vals: dict[str, torch.Tensor], taus: dict, tau_key: str) -> dict[str, torch.Tensor]:
     """Per-map familiar masks [N] for every entry of STATS: value <= its tau (taus[k][tau_key]); "x+y" = both."""
     return {k: torch.stack([vals[s] <= taus[s][tau_key] for s in k.split("+")]).all(dim=0) for k in STATS}
@@ -169,7 +156,7 @@ def statistics(vaes: dict, clean: torch.Tensor, noisy: torch.Tensor, drop: float
     return {"a": sq_noisy.mean(dim=1), "b": trimmed_mean(sq_noisy, drop),
             "c": point_errors(vaes["denoise"], noisy, clean).mean(dim=1),
             "d": point_errors(vaes["clean"], clean, clean).mean(dim=1),
-            "e": median_step(noisy, nx, ny)}
+            "e": tallest_edge(noisy, (nx, ny))}  # the gate's edge test
 
 
 # ---------------------------------------------------------------- study

@@ -41,3 +41,19 @@ def test_gate_rollout_reads_the_runners_rates_and_the_edge_test_only_lowers_them
     for t, rate in paper["rate_by_type"].items():
         assert 0.0 <= strict["rate_by_type"][t] <= rate <= 1.0  # the same rollout (seeded): one more condition
     assert strict["rate"] < paper["rate"]
+
+
+def test_gate_study_runs_small_and_its_edge_statistic_is_the_gates(one_thread, tmp_path):
+    import json
+    import subprocess
+
+    out = tmp_path / "study.json"
+    subprocess.run([sys.executable, "scripts/gate_study.py", "--train-maps", "2000", "--holdout-maps", "500",
+                    "--eval-maps", "100", "--epochs", "2", "--batch", "512", "--out", str(out)],
+                   check=True, capture_output=True, cwd=Path(__file__).resolve().parents[1])
+    res = json.loads(out.read_text())
+    assert set(res["tau"]) >= {"a", "b", "c", "d", "e"} and 0.1 < res["tau"]["e"]["max"] < 0.3  # metres
+    types = res["types"]
+    assert types["stairs_up"]["all"]["e"]["familiar"] >= 0.9  # a stage-1 type under its own threshold
+    # the edge statistic needs no VAE: even with 2-epoch VAEs it flags pits that E alone reads familiar
+    assert types["pit"]["all"]["e"]["familiar"] < types["pit"]["all"]["a"]["familiar"] - 0.2
