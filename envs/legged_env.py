@@ -408,8 +408,9 @@ class LeggedEnv(VecEnv):
         swing (a blind robot climbs a step only if it lifts its feet above the riser). `lookahead` (the reward's):
         the ground is the highest within `rewards.swing_lookahead` ahead of the foot, along the base heading."""
         feet = self.sim.geom_xpos[:, self._foot_geom_ids]
-        ahead = self._lookahead_offsets if lookahead else self._lookahead_offsets[:1]  # [K] m, 0 first
+        heights = self.heightmap_sensor.sampler.heights
+        if not lookahead or self._lookahead_offsets.numel() == 1:  # the ground right below: no heading needed
+            return feet[..., 2] - self.foot_radius - heights(feet[..., :2])
         heading = torch.stack([torch.cos(self.yaw), torch.sin(self.yaw)], dim=1)  # [N, 2]
-        points = feet[:, :, None, :2] + ahead[None, None, :, None] * heading[:, None, None, :]  # [N, 4, K, 2]
-        ground = self.heightmap_sensor.sampler.heights(points).amax(dim=2)
-        return feet[..., 2] - self.foot_radius - ground
+        ahead = self._lookahead_offsets[None, None, :, None] * heading[:, None, None, :]  # [N, 1, K, 2], 0 first
+        return feet[..., 2] - self.foot_radius - heights(feet[:, :, None, :2] + ahead).amax(dim=2)
