@@ -18,6 +18,8 @@ from mbc_rl.algorithms.roa_ppo import (
     linear_ramp,
     roa_regularizer,
 )
+from mbc_rl.algorithms.graphed_update import set_learning_rate
+from mbc_rl.algorithms.ppo_base import fit_distribution
 from mbc_rl.modules.roa_actor import RoaActor
 from mbc_rl.agent_obs import AgentActionObs
 from tests.fake_env import FakeLeggedEnv
@@ -229,6 +231,31 @@ def test_updates_touch_the_right_networks_on_each_kind_of_iteration():
     assert set(losses) == {"surrogate", "value", "entropy", "roa_reg", "action_penalty", "estimator"}
     assert all(np.isfinite(v) for v in losses.values())
 
+
+def test_the_estimator_trains_after_the_policy_pass_so_ppo_sees_only_its_own_kl():
+    # v_hat is an actor input: an estimator step inside PPO's epochs would move the action distribution, and the
+    # KL-adaptive rate would halve for a drift the policy's rate cannot undo (scripts/kl_probe.py)
+    alg, env, _ = make_alg()
+    alg.schedule = "fixed"
+    rollout(alg, env, it=21)
+    start = [p.detach().clone() for p in alg.actor.estimator.parameters()]
+    kls, ppo_step = [], alg._ppo_step
+
+    def spy(batch):
+        assert all(torch.equal(a, b) for a, b in zip(start, alg.actor.estimator.parameters()))
+        with torch.no_grad():  # the actor's KL from the rollout at this minibatch, before PPO's step
+            fit_distribution(alg.actor, batch.observations)
+            kls.append(alg.actor.get_kl_divergence(batch.old_distribution_params,
+                                                   alg.actor.output_distribution_params).mean().item())
+        return ppo_step(batch)
+
+    alg._ppo_step = spy
+    alg.learning_rate = 0.0  # PPO does not move: every KL it reads must be 0
+    set_learning_rate(alg.optimizer, 0.0)
+    alg.update()
+    assert len(kls) == alg.num_learning_epochs * alg.num_mini_batches
+    assert max(kls) < 1e-10
+    assert not all(torch.equal(a, b) for a, b in zip(start, alg.actor.estimator.parameters()))  # it did train
 
 def test_estimator_and_history_encoder_learn_their_targets():
     alg, env, _ = make_alg(num_envs=32)

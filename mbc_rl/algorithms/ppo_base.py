@@ -170,20 +170,22 @@ class BasePPO(PPO):
         return portable_state(super().save())
 
 
-def run_update(alg: BasePPO, step: Callable[[Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
-    """rsl-rl PPO's update frame: `step` on every minibatch of every epoch, then the observation normalizers on the
-    rollout and a cleared storage; returns each loss averaged over the minibatches (one host read per loss)."""
+def run_update(alg: BasePPO, *passes: Callable[[Batch], dict[str, torch.Tensor]]) -> dict[str, float]:
+    """rsl-rl PPO's update frame: each pass runs its step on every minibatch of every epoch, one pass after the other
+    (ROA-PPO: the policy's, then the estimator's), then the observation normalizers on the rollout and a cleared
+    storage; returns each loss averaged over the minibatches of its pass (one host read per loss)."""
     sums: dict[str, torch.Tensor] = {}
-    num_updates = 0
+    counts: dict[str, int] = {}
     graphed: GraphedUpdate | None = getattr(alg, "graphed", None)
-    for batch in alg.mini_batches():
-        for key, value in step(batch if graphed is None else graphed.load(batch)).items():
-            sums[key] = sums.get(key, 0.0) + value.detach()
-        num_updates += 1
+    for step in passes:
+        for batch in alg.mini_batches():
+            for key, value in step(batch if graphed is None else graphed.load(batch)).items():
+                sums[key] = sums.get(key, 0.0) + value.detach()
+                counts[key] = counts.get(key, 0) + 1
     if graphed is not None and alg.schedule == "adaptive":
         alg.learning_rate = float(alg.optimizer.param_groups[0]["lr"])  # the device-tensor rate, for the logs
     obs = alg.storage.observations.flatten(0, 1)
     alg.actor.update_normalization(obs)
     alg.critic.update_normalization(obs)
     alg.storage.clear()
-    return {key: (value / num_updates).item() for key, value in sums.items()}
+    return {key: (value / counts[key]).item() for key, value in sums.items()}

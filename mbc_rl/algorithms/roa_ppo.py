@@ -9,7 +9,8 @@ Per iteration `it` (set by the runner through `begin_iteration`):
   act on (v_hat, z_hist); only the history encoder is updated, toward sg(z_priv), with its own Adam. PPO does not
   update on this data: it was collected by the z_hist policy, so PPO's importance ratios against z_priv would be
   off-policy (Deep-Whole-Body-Control's choice; extreme-parkour also runs PPO then).
-- Every iteration: the velocity estimator regresses v_t = privileged[:, :3] (MSE) with its own Adam (lr 1e-4).
+- Every iteration: the velocity estimator regresses v_t = privileged[:, :3] (MSE) with its own Adam (lr 1e-4), in a
+  pass of its own after PPO's: v_hat is an actor input, so PPO's KL and ratios then see the policy's change only.
 Multi-GPU (torchrun, mbc_rl/distributed.py): each of the three optimizers steps on gradients averaged over the ranks,
 and a KL-adaptive rate is rank 0's, from the KL averaged over the ranks (rsl-rl PPO's rule).
 """
@@ -20,7 +21,7 @@ import torch
 import torch.nn as nn
 
 from mbc_rl.algorithms.graphed_update import portable_state, run_step
-from mbc_rl.algorithms.ppo_base import Batch, BasePPO
+from mbc_rl.algorithms.ppo_base import Batch, BasePPO, run_update
 from mbc_rl.modules.roa_actor import RoaActor
 from mbc_rl.optim import make_optimizer
 from rsl_rl.models import MLPModel
@@ -119,14 +120,20 @@ class RoaPPO(BasePPO):
 
     # --- update ------------------------------------------------------------------------------------------------
     def minibatch_step(self, batch: Batch) -> dict[str, torch.Tensor]:
-        """PPO (or, on history iterations, the history encoder) and the velocity estimator, each its own Adam."""
-        g = self.graphed
+        """PPO's step, or on history iterations the history encoder's, each with its own Adam."""
         if self.history_iteration:
-            losses = run_step(g, "history_encoder", self._history_encoder_step, batch, self.history_encoder_optimizer)
-        else:
-            losses = run_step(g, "ppo", self._ppo_step, batch, self.optimizer)
-        estimator = run_step(g, "estimator", self._estimator_step, batch, self.estimator_optimizer)
-        return {**losses, "estimator": estimator}
+            return run_step(self.graphed, "history_encoder", self._history_encoder_step, batch,
+                            self.history_encoder_optimizer)
+        return run_step(self.graphed, "ppo", self._ppo_step, batch, self.optimizer)
+
+    def estimator_minibatch_step(self, batch: Batch) -> dict[str, torch.Tensor]:
+        return {"estimator": run_step(self.graphed, "estimator", self._estimator_step, batch, self.estimator_optimizer)}
+
+    def update(self) -> dict[str, float]:
+        # The estimator's pass comes after the policy's: v_hat is an actor input, so an estimator step inside PPO's
+        # epochs moves the action distribution, and the KL-adaptive rate (and PPO's ratios) would count that drift
+        # as the policy's own change (scripts/kl_probe.py: it alone reached KL 0.015 of the 0.02 that halves the rate)
+        return run_update(self, self.minibatch_step, self.estimator_minibatch_step)
 
     def extra_losses(self, batch: Batch, mean_actions: torch.Tensor) -> dict:
         obs = batch.observations
