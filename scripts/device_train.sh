@@ -133,7 +133,7 @@ fi
 [ "${BENCH:-0}" = 1 ] && bench
 trained | while read -r stage ckpt; do  # how each run ended: results/summary_stage<k>.json (scripts/plot_runs.py)
   python scripts/plot_runs.py --summary "$(dirname "$ckpt")" > "$RES/summary_stage$stage.json" 2> /dev/null \
-    && grep -E 'level_|tracking_lin_vel|Gate/rate' "$RES/summary_stage$stage.json"
+    && grep -E 'level_|tracking_lin_vel|Gate/rate|lr_at_floor' "$RES/summary_stage$stage.json"
 done
 for log in train_stage1 train_stage2; do  # the last progress line of each stage trained
   [ -f "$RES/$log.log" ] && grep '^\[it' "$RES/$log.log" | tail -n 1

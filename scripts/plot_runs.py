@@ -1,7 +1,8 @@
 """Training curves from TensorBoard event files: `python scripts/plot_runs.py RUN_DIR [RUN_DIR ...] --out PNG`;
 `--levels`: one panel per run with the mean curriculum level of each terrain type (/Curriculum/level_<type>);
 `--summary`: JSON of each run's panel tags, per-type levels and reward terms (first and last value, and the mean
-of the last tenth of the run), to read a run's progress without the plots."""
+of the last tenth of the run), and the share of iterations whose PPO rate sat at the KL-adaptive floor, to read a
+run's progress without the plots."""
 
 from __future__ import annotations
 
@@ -14,6 +15,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
+
+LEARNING_RATE = "Loss/learning_rate"  # rsl-rl's tag
+LR_FLOOR = 1e-5  # the KL-adaptive rate's lower bound (mbc_rl/algorithms/ppo_base.py LR_MIN; a test keeps them equal)
 
 PANELS = [
     ("Train/mean_reward", "mean episode reward"),
@@ -61,6 +65,8 @@ def summary(run: str) -> dict:
             tail = ev[-max(1, len(ev) // 10):]
             out[tag] = {"first": [ev[0].step, round(ev[0].value, 4)], "last": [ev[-1].step, round(ev[-1].value, 4)],
                         "last_tenth_mean": round(sum(e.value for e in tail) / len(tail), 4)}
+        elif tag == LEARNING_RATE and ev:  # the share at the floor: the adaptive rule's sign of a stuck update
+            out["lr_at_floor_share"] = round(sum(e.value <= LR_FLOOR * 1.001 for e in ev) / len(ev), 4)
     return out
 
 
@@ -75,7 +81,8 @@ def main() -> None:
                    "/Curriculum/level_stairs_up (a device call goes on with the winner of an A/B)")
     args = p.parse_args()
     if args.best:
-        means = {run: summary(run).get(args.best, {}).get("last_tenth_mean") for run in args.runs}
+        values = {run: summary(run).get(args.best) for run in args.runs}  # a tag's dict, or a share (a number)
+        means = {run: v.get("last_tenth_mean") if isinstance(v, dict) else v for run, v in values.items()}
         scored = {run: m for run, m in means.items() if m is not None}
         if not scored:
             raise SystemExit(f"no run logged {args.best} (runs: {', '.join(args.runs)})")

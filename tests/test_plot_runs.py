@@ -28,6 +28,22 @@ def test_summary_reads_first_last_and_the_last_tenth(tmp_path):
     assert run["Train/mean_reward"]["last"] == [19, -9.0]
 
 
+def test_summary_counts_the_iterations_at_the_rate_floor(tmp_path):
+    sys.path.insert(0, str(REPO))
+    from mbc_rl.algorithms.ppo_base import LR_MIN
+    from scripts.plot_runs import LR_FLOOR
+
+    assert LR_FLOOR == LR_MIN
+    writer = SummaryWriter(log_dir=str(tmp_path))
+    for step in range(20):  # 5 of 20 at the floor
+        writer.add_scalar("Loss/learning_rate", LR_MIN if step % 4 == 0 else 3e-4, step)
+    writer.close()
+    result = subprocess.run([sys.executable, "scripts/plot_runs.py", "--summary", str(tmp_path)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads(result.stdout)[str(tmp_path)] == {"lr_at_floor_share": 0.25}
+
+
 def test_best_names_the_run_with_the_highest_last_tenth(tmp_path):
     runs = []
     for name, top in (("a", 3.0), ("b", 5.0), ("c", 4.0)):

@@ -63,15 +63,18 @@ def ppo_terms(alg: PPO, batch: Batch) -> dict[str, torch.Tensor]:
     return {"surrogate": surrogate, "value": value, "entropy": entropy, "mean_actions": mean_actions}
 
 
+LR_MIN, LR_MAX = 1e-5, 1e-2  # rsl-rl's bounds of the KL-adaptive rate
+
+
 def adapt_learning_rate(alg: PPO, kl: torch.Tensor) -> None:
     """rsl-rl's KL-adaptive rule on a minibatch's mean KL: /1.5 above 2 x desired KL, x1.5 below desired KL / 2,
     within [1e-5, 1e-2]. On several ranks: the KL is averaged over the ranks, rank 0 sets the rate, all take it."""
     kl_mean = (all_reduce_mean(kl) if alg.is_multi_gpu else kl).item()
     if alg.gpu_global_rank == 0:
         if kl_mean > alg.desired_kl * 2.0:
-            alg.learning_rate = max(1e-5, alg.learning_rate / 1.5)
+            alg.learning_rate = max(LR_MIN, alg.learning_rate / 1.5)
         elif 0.0 < kl_mean < alg.desired_kl / 2.0:
-            alg.learning_rate = min(1e-2, alg.learning_rate * 1.5)
+            alg.learning_rate = min(LR_MAX, alg.learning_rate * 1.5)
     if alg.is_multi_gpu:
         alg.learning_rate = broadcast_float(alg.learning_rate, alg.device)
     set_learning_rate(alg.optimizer, alg.learning_rate)
@@ -83,7 +86,7 @@ def adapt_learning_rate_on_device(alg: PPO, kl: torch.Tensor) -> None:
     with torch.no_grad():
         for group in alg.optimizer.param_groups:
             lr = group["lr"]
-            lower, higher = (lr / 1.5).clamp(min=1e-5), (lr * 1.5).clamp(max=1e-2)
+            lower, higher = (lr / 1.5).clamp(min=LR_MIN), (lr * 1.5).clamp(max=LR_MAX)
             lr.copy_(torch.where(kl > alg.desired_kl * 2.0, lower,
                                  torch.where((kl > 0.0) & (kl < alg.desired_kl / 2.0), higher, lr)))
 
