@@ -212,6 +212,21 @@ def test_heightmap_switch_through_env():
     assert obs["heightmap"][1].abs().sum() > 0
 
 
+def test_random_sensor_failures_darken_the_map_from_their_start_and_a_reset_draws_anew():
+    # stage 2 trained with drop-outs (`perception_failure.mode=random`): every episode fails at 0.05-0.06 s here
+    env = flat_env(4, **{"perception_failure.mode": "random", "perception_failure.fraction": 1.0,
+                         "perception_failure.start_range_s": (0.05, 0.06)})
+    obs, *_ = env.step(torch.zeros(4, 12))  # episode time 0.02 s: before every window
+    assert torch.all(obs["heightmap"].abs().sum(dim=1) > 0) and env.perception.available.all()
+    for _ in range(3):  # 0.08 s
+        obs, *_ = env.step(torch.zeros(4, 12))
+    assert torch.all(obs["heightmap"] == 0) and not env.perception.available.any()
+    env.reset_idx(torch.tensor([0]))  # a new episode: its window is drawn again, from its own start
+    obs, *_ = env.step(torch.zeros(4, 12))
+    assert 0.05 <= env.perception.off_start[0] <= 0.06
+    assert obs["heightmap"][0].abs().sum() > 0 and torch.all(obs["heightmap"][1:] == 0)
+
+
 def test_standing_on_flat_ground_for_5s():
     env = flat_env(16, **{"randomization.push_vel_xy": 0.0})
     heights, tilts = [], []
