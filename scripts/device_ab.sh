@@ -6,8 +6,8 @@
 # $OUT/<run>: 4 each for two runs, the 8 a device call brings back (stage 2: weights, manifest, results.tgz; the
 # resumable checkpoint, 2 parts, stays on the device); with three or four, only the resumable checkpoint
 # and results.tgz (SHIP=0: scripts/ship_policy.py makes stage<k>.pt from the checkpoint here).
-#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=480 AB_A="terrain.max_init_level=9" \
-#     AB_B="terrain.max_init_level=9 rewards.scales.feet_clearance=-2.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
+#   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=480 AB_A="terrain.max_init_level=5" \
+#     AB_B="terrain.max_init_level=5" TRAIN_B="ppo.action_penalty_coef=0.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
 set -u
 : "${AB_A?set AB_A and AB_B (AB_C, AB_D optional): the env overrides of each run}" "${AB_B?set AB_B}"
 if [ "${S1:-0}" -gt 0 ] && [ "${S2:-0}" -gt 0 ]; then
