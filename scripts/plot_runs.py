@@ -7,8 +7,9 @@ run's progress without the plots."""
 from __future__ import annotations
 
 import argparse
-import sys
 import json
+import sys
+from pathlib import Path
 
 import matplotlib
 
@@ -56,16 +57,26 @@ def plot_levels(runs: list[str], labels: list[str], out: str) -> None:
     fig.savefig(out, dpi=80)
 
 
+def adaptive_rate(run: str) -> bool:
+    """Whether the run's PPO rate was KL-adaptive (its train_cfg.json; no file: assumed): a fixed rate (stage 2's
+    1e-5 blind rate) sits at the floor by the table, not by the rule."""
+    cfg = Path(run) / "train_cfg.json"
+    if not cfg.is_file():
+        return True
+    return json.loads(cfg.read_text())["train"]["algorithm"].get("schedule") == "adaptive"
+
+
 def summary(run: str) -> dict:
     """{tag: {first, last, last_tenth_mean, steps}} for the panels, the per-type levels and the reward terms."""
     out = {}
     wanted = {tag for tag, _ in PANELS}
+    adaptive = adaptive_rate(run)
     for tag, ev in sorted(scalars(run).items()):
         if tag in wanted or tag.startswith(("/Curriculum/level_", "/Episode_Reward/")):
             tail = ev[-max(1, len(ev) // 10):]
             out[tag] = {"first": [ev[0].step, round(ev[0].value, 4)], "last": [ev[-1].step, round(ev[-1].value, 4)],
                         "last_tenth_mean": round(sum(e.value for e in tail) / len(tail), 4)}
-        elif tag == LEARNING_RATE and ev:  # the share at the floor: the adaptive rule's sign of a stuck update
+        elif tag == LEARNING_RATE and ev and adaptive:  # the share at the floor: the rule's sign of a stuck update
             out["lr_at_floor_share"] = round(sum(e.value <= LR_FLOOR * 1.001 for e in ev) / len(ev), 4)
     return out
 

@@ -42,6 +42,11 @@ def test_summary_counts_the_iterations_at_the_rate_floor(tmp_path):
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr[-2000:]
     assert json.loads(result.stdout)[str(tmp_path)] == {"lr_at_floor_share": 0.25}
+    # a fixed rate (stage 2's blind 1e-5) is at the floor by the table, not the rule: no share
+    (tmp_path / "train_cfg.json").write_text(json.dumps({"train": {"algorithm": {"schedule": "fixed"}}}))
+    result = subprocess.run([sys.executable, "scripts/plot_runs.py", "--summary", str(tmp_path)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert json.loads(result.stdout)[str(tmp_path)] == {}
 
 
 def test_best_names_the_run_with_the_highest_last_tenth(tmp_path):
