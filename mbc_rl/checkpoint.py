@@ -141,3 +141,23 @@ def load_blind_agent(path: str | os.PathLike, device: str | torch.device = "cpu"
     return BlindAgent(actor=actor, critic=critic, vae=HeightmapVAE.from_state(state, device).freeze(),
                       tau=float(state["vae_tau"]), tau_paper=float(state["vae_tau_paper"]), iteration=state["iter"],
                       train_cfg=cfg, state=state)
+
+
+def action_noise_std(arg: str | None, checkpoint: str | os.PathLike, device: str | torch.device) -> torch.Tensor | None:
+    """A script's --noise-std: None (deterministic), a number, or `train`: a stage-1 checkpoint's learned per-joint
+    std (the noise its training rollouts act with)."""
+    if arg is None:
+        return None
+    if arg != "train":
+        try:
+            std = float(arg)
+        except ValueError:
+            raise ValueError(f"--noise-std must be 'train' or a number, got {arg!r}") from None
+        if std < 0.0:
+            raise ValueError(f"--noise-std must be >= 0, got {std}")
+        return torch.tensor(std, device=device)
+    state = load_checkpoint(checkpoint, map_location=device)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"--noise-std train reads a stage-1 checkpoint's std; {checkpoint} is {state.get('format')!r} "
+                         "(fix: pass a number)")
+    return state["actor_state_dict"]["distribution.std_param"].to(device)

@@ -21,7 +21,7 @@ import torch
 import envs
 from configs.overrides import parse_set_args
 from envs.rotations import wrap_to_pi
-from mbc_rl.checkpoint import CHECKPOINT_FORMAT, load_checkpoint
+from mbc_rl.checkpoint import action_noise_std
 from mbc_rl.controller import load_controller
 
 
@@ -55,25 +55,6 @@ def heading_summary(c: torch.Tensor) -> dict:
             "walking_mps": WALKING}
 
 
-def action_noise_std(arg: str | None, checkpoint: str, device: str) -> torch.Tensor | None:
-    """None (deterministic), a number, or `train`: the stage-1 checkpoint's learned per-joint std."""
-    if arg is None:
-        return None
-    if arg != "train":
-        try:
-            std = float(arg)
-        except ValueError:
-            raise SystemExit(f"--noise-std must be 'train' or a number, got {arg!r}") from None
-        if std < 0.0:
-            raise SystemExit(f"--noise-std must be >= 0, got {std}")
-        return torch.tensor(std, device=device)
-    state = load_checkpoint(checkpoint, map_location=device)
-    if state.get("format") != CHECKPOINT_FORMAT:
-        raise SystemExit(f"--noise-std train reads a stage-1 checkpoint's std; {checkpoint} is {state.get('format')!r} "
-                         "(fix: pass a number)")
-    return state["actor_state_dict"]["distribution.std_param"].to(device)
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--checkpoint", default="resources/policies/go2_mbc/stage1.pt")
@@ -96,7 +77,10 @@ def main() -> None:
         overrides.update({"terrain.mix": {args.type: 1.0}, "terrain.num_cols": 4})
     env = envs.make_env("go2_mbc", args.num_envs, args.device, stage=args.stage, **overrides)
     ctl = load_controller(args.checkpoint, args.device, "go2_mbc")
-    noise_std = action_noise_std(args.noise_std, args.checkpoint, args.device)
+    try:
+        noise_std = action_noise_std(args.noise_std, args.checkpoint, args.device)
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
     cur, half_tile = env.curriculum, env.terrain.cfg.tile_size / 2
     if args.level is not None:
         if not 0 <= args.level < cur.num_rows:

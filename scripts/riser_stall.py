@@ -1,7 +1,8 @@
 """Where and how a gait stops on the protocol's up stairs (one straight flight, 0.31 m treads): after `--steps`
 policy steps under the protocol's 1 m/s command, the tread each foot stands over, each front foot's distance to the
 next riser face, and, over the second half of the run, how often each foot is in contact and how often a contact
-presses a riser face (|F_xy| > 4 |F_z|, the env's stumble rule).
+presses a riser face (|F_xy| > 4 |F_z|, the env's stumble rule). The policy acts deterministically unless
+--noise-std adds Gaussian action noise (`train`: a stage-1 checkpoint's own std, as its training rollouts act).
 
     python scripts/riser_stall.py --checkpoint resources/policies/go2_mbc/stage1.pt --num-envs 32
 """
@@ -14,6 +15,7 @@ from typing import Callable
 
 import torch
 
+from mbc_rl.checkpoint import action_noise_std
 from mbc_rl.controller import load_controller
 from mbc_rl.rollout import STAIR_RISE, make_protocol_env, play_terrain
 
@@ -44,10 +46,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--rise", type=float, default=STAIR_RISE)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--noise-std", default=None, metavar="train|STD", help="Gaussian action noise (default: none)")
+    p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     if args.steps < 2:
         raise SystemExit("--steps must be >= 2 (the contact shares are over the second half)")
+    try:  # bad input fails before the env is built
+        noise_std = action_noise_std(args.noise_std, args.checkpoint, args.device)
+    except ValueError as error:
+        raise SystemExit(str(error)) from None
     torch.set_num_threads(1)
+    torch.manual_seed(args.seed)
     env = make_protocol_env("go2_mbc", args.num_envs, args.device, play_terrain("stairs", args.rise), args.steps)
     ctl = load_controller(args.checkpoint, args.device, "go2_mbc")
     obs = env.get_observations()
@@ -60,7 +69,8 @@ def main(argv: list[str] | None = None) -> None:
     with torch.no_grad():
         for t in range(args.steps):
             out = ctl.act(obs)
-            obs, _, dones, _ = env.step(out.actions)
+            actions = out.actions if noise_std is None else out.actions + noise_std * torch.randn_like(out.actions)
+            obs, _, dones, _ = env.step(actions)
             ctl.reset_envs(dones)
             tilted |= dones.bool() | (env.roll.abs() > 1.0) | (env.pitch.abs() > 1.0)
             if t >= args.steps // 2:
@@ -74,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     gap = riser_gap(heights, feet[:, :2], args.rise)[ok]
     steps_late = args.steps - args.steps // 2
     print(json.dumps({
-        "checkpoint": args.checkpoint, "rise_m": args.rise, "robots": n, "steps": args.steps,
+        "checkpoint": args.checkpoint, "noise_std": args.noise_std, "rise_m": args.rise, "robots": n, "steps": args.steps,
         "fell_or_tilted": int(tilted.sum()), "x_displacement_m": round((env.base_pos[ok, 0] - x0[ok]).mean().item(), 3),
         "all_feet_on_the_start_tread": int((tread.abs().max(dim=1).values == 0).sum()),
         "mean_tread_FL_FR_RL_RR": [round(v, 2) for v in tread.mean(0).tolist()],

@@ -43,18 +43,19 @@ def load_script():
 
 
 def test_noise_std_reads_the_checkpoints_own_std_and_names_bad_input():
-    cc = load_script()
+    from mbc_rl.checkpoint import action_noise_std
+
     stage1 = str(REPO / "resources/policies/go2_mbc/stage1.pt")
-    std = cc.action_noise_std("train", stage1, "cpu")
+    std = action_noise_std("train", stage1, "cpu")
     state = torch.load(stage1, map_location="cpu", weights_only=False)
     assert torch.equal(std, state["actor_state_dict"]["distribution.std_param"])
     assert std.shape == (12,) and 0.05 < float(std.min()) and float(std.max()) < 1.5
-    assert cc.action_noise_std(None, stage1, "cpu") is None
-    assert float(cc.action_noise_std("0.3", stage1, "cpu")) == pytest.approx(0.3)
-    with pytest.raises(SystemExit, match="'train' or a number"):
-        cc.action_noise_std("lots", stage1, "cpu")
-    with pytest.raises(SystemExit, match="stage-1 checkpoint"):
-        cc.action_noise_std("train", str(REPO / "resources/policies/go2_mbc/stage2.pt"), "cpu")
+    assert action_noise_std(None, stage1, "cpu") is None
+    assert float(action_noise_std("0.3", stage1, "cpu")) == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="'train' or a number"):
+        action_noise_std("lots", stage1, "cpu")
+    with pytest.raises(ValueError, match="stage-1 checkpoint"):
+        action_noise_std("train", str(REPO / "resources/policies/go2_mbc/stage2.pt"), "cpu")
 
 
 def test_action_noise_changes_the_walk():

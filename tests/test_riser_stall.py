@@ -6,10 +6,11 @@ import math
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from scripts.riser_stall import riser_gap, tread_index  # noqa: E402
+from scripts.riser_stall import main, riser_gap, tread_index  # noqa: E402
 
 
 def one_step_at_x1(xy: torch.Tensor) -> torch.Tensor:
@@ -29,3 +30,9 @@ def test_the_gap_is_the_distance_to_the_face_and_none_on_top():
 def test_tread_counts_risers_above_the_start():
     feet = torch.tensor([[[0.5, 0.0], [1.2, 0.0], [0.2, 0.0], [0.99, 0.0]]])
     assert tread_index(one_step_at_x1, feet, torch.zeros(1), rise=0.13).tolist() == [[0.0, 1.0, 0.0, 0.0]]
+
+
+def test_a_bad_noise_std_is_named_before_the_env_is_built():
+    with pytest.raises(SystemExit, match="'train' or a number"):
+        main(["--noise-std", "lots"])
+
