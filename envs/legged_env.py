@@ -238,7 +238,7 @@ class LeggedEnv(VecEnv):
         """Each foot's horizontal speed over the last policy step, from the xy this read kept at the last step; 0 on
         an episode's first step, whose kept xy is the previous episode's, and in a world the fault check just put
         back to the model defaults (its feet jumped there: a bogus speed of ~1000 m/s)."""
-        xy = self.sim.geom_xpos[:, self._foot_geom_ids, :2]
+        xy = self.foot_positions()[..., :2]
         moved = torch.norm(xy - self.last_foot_xy, dim=2) / self.dt
         fresh = (self.episode_length_buf > 1) & ~self.non_finite
         self.foot_speed_xy = moved * fresh.float().unsqueeze(1)
@@ -403,11 +403,15 @@ class LeggedEnv(VecEnv):
         v, c, s = self.sim.qvel[:, 0:2], torch.cos(self.heading_target), torch.sin(self.heading_target)
         return torch.stack([c * v[:, 0] + s * v[:, 1], c * v[:, 1] - s * v[:, 0]], dim=1)
 
+    def foot_positions(self) -> torch.Tensor:
+        """[N, 4, 3] world position of each foot sphere's centre (FL, FR, RL, RR)."""
+        return self.sim.geom_xpos[:, self._foot_geom_ids]
+
     def foot_clearance(self, lookahead: bool = False) -> torch.Tensor:
         """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift in
         swing (a blind robot climbs a step only if it lifts its feet above the riser). `lookahead` (the reward's):
         the ground is the highest within `rewards.swing_lookahead` ahead of the foot, along the base heading."""
-        feet = self.sim.geom_xpos[:, self._foot_geom_ids]
+        feet = self.foot_positions()
         heights = self.heightmap_sensor.sampler.heights
         if not lookahead or self._lookahead_offsets.numel() == 1:  # the ground right below: no heading needed
             return feet[..., 2] - self.foot_radius - heights(feet[..., :2])

@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> None:
                 contact += on.float()
                 press += (on & (f[..., :2].norm(dim=-1) > 4.0 * f[..., 2].abs())).float()
     ok = ~tilted
-    feet = env.sim.geom_xpos[:, env._foot_geom_ids, :2]
+    feet = env.foot_positions()[..., :2]
     tread = tread_index(heights, feet, ground0, args.rise)[ok]
     gap = riser_gap(heights, feet[:, :2], args.rise)[ok]
     steps_late = args.steps - args.steps // 2

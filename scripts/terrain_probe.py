@@ -31,7 +31,7 @@ AHEAD = (0.05, 0.10, 0.20)  # m ahead of each foot along the base heading
 def targets(env) -> dict[str, torch.Tensor]:
     """[N, 4 * len(AHEAD)] rise ahead of each foot and [N, 4] each foot's ground relative to the base's ground."""
     heights = env.heightmap_sensor.sampler.heights
-    feet = env.sim.geom_xpos[:, env._foot_geom_ids, :2]  # [N, 4, 2]
+    feet = env.foot_positions()[..., :2]  # [N, 4, 2]
     heading = torch.stack([torch.cos(env.yaw), torch.sin(env.yaw)], dim=1)[:, None, None, :]
     d = torch.tensor(AHEAD, device=env.device)[None, None, :, None]
     under = heights(feet)  # [N, 4]
