@@ -68,7 +68,7 @@ LR_MIN, LR_MAX = 1e-5, 1e-2  # rsl-rl's bounds of the KL-adaptive rate
 
 def adapt_learning_rate(alg: PPO, kl: torch.Tensor) -> None:
     """rsl-rl's KL-adaptive rule on a minibatch's mean KL: /1.5 above 2 x desired KL, x1.5 below desired KL / 2,
-    within [1e-5, 1e-2]. On several ranks: the KL is averaged over the ranks, rank 0 sets the rate, all take it."""
+    within [LR_MIN, LR_MAX]. On several ranks: the KL is averaged over the ranks, rank 0 sets the rate, all take it."""
     kl_mean = (all_reduce_mean(kl) if alg.is_multi_gpu else kl).item()
     if alg.gpu_global_rank == 0:
         if kl_mean > alg.desired_kl * 2.0:
