@@ -23,8 +23,10 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
 
-# docs/RESULTS.md for the shipped controller: both paper protocols, the drop-at-5 s plays (both agents, blind agent alone; lower stair risers) the exported controller in C MuJoCo (sim-to-sim) and the comparison table of every method, on the CPU (~30 min on 2 cores)
+# docs/RESULTS.md for the shipped controller: both paper protocols, the drop-at-5 s plays (both agents, blind agent alone; lower stair risers) the exported controller in C MuJoCo (sim-to-sim), the blind agent alone under perception failure and the comparison table of every method, on the CPU (~35 min on 2 cores)
 POLICY ?= resources/policies/go2_mbc/stage2.pt
+# the stage-1 blind agent alone, under the same perception-failure protocol (it owns the stairs in MBC)
+BLIND ?= resources/policies/go2_mbc/stage1.pt
 RES ?= out/results
 # stair risers (m) below the protocol's 0.13 m: where the climb, not the drop, sets the walking share
 RISES ?= 0.05 0.08 0.10
@@ -35,6 +37,7 @@ results: $(VENV)/.installed
 	$(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --percep-off-after-drop --terrain discrete --num-envs 8 --duration 10s --device cpu --out $(RES)/play_discrete_blind
 	for rise in $(RISES); do $(PY) play.py --checkpoint $(POLICY) --drop-heightmap-at 5s --terrain stairs --stair-rise $$rise --num-envs 8 --duration 10s --device cpu --no-video --out $(RES)/rise_$$rise || exit 1; done
 	$(PY) -m mbc_rl.eval --protocol perception-failure --checkpoint $(POLICY) --device cpu --num-envs 32 --out $(RES)/eval
+	$(PY) -m mbc_rl.eval --protocol perception-failure --checkpoint $(BLIND) --device cpu --num-envs 32 --out $(RES)/eval_blind
 	$(PY) -m mbc_rl.eval --protocol tough --checkpoint $(POLICY) --device cpu --trials 2 --envs-per-trial 8 --out $(RES)/eval
 	$(PY) -m mbc_rl.export --checkpoint $(POLICY) --out $(RES)/controller
 	for t in stairs stairs_down discrete; do $(PY) -m mbc_rl.sim2sim --controller $(RES)/controller --terrain $$t --mode off --num-robots 16 --duration 20s --out $(RES)/sim2sim/$${t}_off || exit 1; done
@@ -42,8 +45,8 @@ results: $(VENV)/.installed
 	$(PY) -m mbc_rl.sim2sim --controller $(RES)/controller --terrain flat --mode on --num-robots 16 --duration 20s --out $(RES)/sim2sim/flat_on
 	$(PY) -m mbc_rl.sim2sim.table --runs $(RES)/sim2sim --warp $(notdir $(POLICY))=$(RES)/eval/eval_perception_failure.json --out $(RES)/sim2sim_table.md > /dev/null
 	$(PY) -m mbc_rl.eval --protocol perception-failure --methods all --device cpu --num-envs 32 --out $(RES)/methods
-	$(PY) scripts/write_results.py --methods-table $(RES)/methods/methods_perception_failure.md --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --play $(RES)/play_stairs $(RES)/play_discrete \
+	$(PY) scripts/write_results.py --methods-table $(RES)/methods/methods_perception_failure.md --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --blind-eval $(RES)/eval_blind --play $(RES)/play_stairs $(RES)/play_discrete \
 		$(RES)/play_stairs_blind $(RES)/play_discrete_blind --rises $(foreach rise,$(RISES),$(RES)/rise_$(rise)) $(RES)/play_stairs \
-		--curves docs/figures/stage1_training.png docs/figures/stage2_training.png --out docs/RESULTS.md
+		--curves docs/figures/stage1_training.png docs/figures/stage1_finetune.png docs/figures/stage2_training.png --out docs/RESULTS.md
 
 .PHONY: install demo test bench results

@@ -61,9 +61,14 @@ class PpoCfg:
     use_clipped_value_loss: bool = True  # (ours) rsl-rl's default
 
 
+PAPER_BLIND_ACTION_PENALTY = 0.1  # stage-1 table: Action Penalty Coefficient (off by default, see BlindPpoCfg)
+
+
 @dataclass
 class BlindPpoCfg(PpoCfg):
-    action_penalty_coef: float = 0.1  # stage-1 table: Action Penalty Coefficient
+    # the stage-1 table's Action Penalty Coefficient is PAPER_BLIND_ACTION_PENALTY; ours is 0: fine-tuned from the
+    # same weights on the box terrain it climbs 100 % of up stairs against 92 % with 0.1 (DESIGN.md, "ROA-PPO")
+    action_penalty_coef: float = 0.0
     # (ours) on mean_i mean_j mu_ij^2: with "sum" (the P form) the first GPU run's mean actions shrank to 0.024 rad
     # offsets and the robots stood still (DESIGN.md, "The blind action penalty")
     action_penalty_reduction: str = "mean"
@@ -191,7 +196,7 @@ class BlindAgentCfg:
 
 
 def stage1_blind() -> BlindAgentCfg:
-    """Stage 1, "Blind Pretrain": the stage-1 table as is."""
+    """Stage 1, "Blind Pretrain": the stage-1 table, less its action penalty (BlindPpoCfg)."""
     return BlindAgentCfg(stage=1)
 
 

@@ -1,12 +1,13 @@
 """How hard the stage-1 action penalty pulls against PPO: on one rollout of a stage-1 checkpoint, the gradient of
 each loss term with respect to the actor's mean actions and its PPO parameters, per minibatch, with no step taken.
 
-ROA-PPO's loss adds c x mean_i mean_j mu_ij^2 (`ppo.action_penalty_coef`, the stage-1 table's "Action Penalty
-Coefficient 0.1"), whose pull always points at the default pose. Per joint this prints, averaged over the update's
-minibatches: the RMS mean action, the penalty's and the surrogate's mean gradient along sign(mu) (their systematic
-push toward the default pose, > 0, or away from it, < 0), and over the PPO parameters the gradient norms of the
-surrogate (+ entropy term) and of the penalty and the cosine between them; the surrogate's pull comes with its
-standard error (from the spread over one epoch's disjoint minibatches).
+ROA-PPO's loss can add c x mean_i mean_j mu_ij^2 (`ppo.action_penalty_coef`; the stage-1 table's "Action Penalty
+Coefficient" is 0.1, ours 0), whose pull always points at the default pose; the probe prices it at --coef (default
+the table's). Per joint this prints, averaged over the update's minibatches: the RMS mean action, the penalty's
+and the surrogate's mean gradient along sign(mu) (their systematic push toward the default pose, > 0, or away from
+it, < 0), and over the PPO parameters the gradient norms of the surrogate (+ entropy term) and of the penalty and the
+cosine between them; the surrogate's pull comes with its standard error (from the spread over one epoch's disjoint
+minibatches).
 
     python scripts/penalty_probe.py --checkpoint resources/policies/go2_mbc/stage1.pt --num-envs 1024
 """
@@ -21,7 +22,7 @@ import json
 import torch
 
 from configs.overrides import parse_set_args
-from configs.train import train_cfg
+from configs.train import PAPER_BLIND_ACTION_PENALTY, train_cfg
 from mbc_rl.algorithms.ppo_base import ppo_terms
 from mbc_rl.checkpoint import load_checkpoint
 from mbc_rl.runners.roa_runner import RoaRunner
@@ -34,7 +35,8 @@ def flat_grad(loss: torch.Tensor, params: list[torch.nn.Parameter]) -> torch.Ten
     return torch.cat([(g if g is not None else torch.zeros_like(p)).flatten() for g, p in zip(grads, params)])
 
 
-def probe(checkpoint: str, num_envs: int, warmup: int, seed: int, env_set: list[str]) -> dict:
+def probe(checkpoint: str, num_envs: int, warmup: int, seed: int, env_set: list[str],
+          coef: float = PAPER_BLIND_ACTION_PENALTY) -> dict:
     import envs
 
     torch.manual_seed(seed)
@@ -55,7 +57,6 @@ def probe(checkpoint: str, num_envs: int, warmup: int, seed: int, env_set: list[
         alg.storage.clear()
         obs = runner.collect_rollout(obs)
     params = [p for p in alg.ppo_actor_parameters() if p.requires_grad]
-    coef = alg.action_penalty_coef
     rows = []
     torch.manual_seed(seed + 1)
     for batch in alg.mini_batches():
@@ -96,10 +97,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--warmup", type=int, default=1, help="rollouts before the measured one")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--coef", type=float, default=PAPER_BLIND_ACTION_PENALTY, help="penalty coefficient to price")
     p.add_argument("--set", dest="env_set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    print(json.dumps(probe(args.checkpoint, args.num_envs, args.warmup, args.seed, args.env_set), indent=2))
+    print(json.dumps(probe(args.checkpoint, args.num_envs, args.warmup, args.seed, args.env_set, args.coef), indent=2))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,9 @@ plays and the training curves, each with the command that made it (read from the
     python scripts/write_results.py --eval out/eval --play out/play_stairs out/play_discrete \\
         --curves docs/figures/stage1_training.png docs/figures/stage2_training.png
 
---methods-table takes `mbc_rl.eval --protocol perception-failure --methods all`'s methods_perception_failure.md.
+--methods-table takes `mbc_rl.eval --protocol perception-failure --methods all`'s methods_perception_failure.md;
+--blind-eval the --out dir of the same protocol run on stage1.pt (the blind agent alone, the agent that owns the
+stairs in MBC).
 `make results` runs all of it on the CPU for the shipped stage2.pt (POLICY=... picks another controller).
 Each play's figure is copied next to RESULTS.md (figures/results_drop_<terrain>.png); curves are linked as given.
 """
@@ -31,6 +33,8 @@ FIXES = {  # what makes each input, named in the error when it is missing
     "tough evaluation": "python -m mbc_rl.eval --protocol tough --out <the --eval dir>",
     "perception-failure evaluation": "python -m mbc_rl.eval --protocol perception-failure --out <the --eval dir>",
     "play summary": "python play.py --drop-heightmap-at 5s --terrain stairs --out <the --play dir>",
+    "blind-agent evaluation": "python -m mbc_rl.eval --protocol perception-failure --checkpoint "
+                              "resources/policies/go2_mbc/stage1.pt --out <the --blind-eval dir>",
 }
 
 
@@ -106,7 +110,7 @@ def included_page(path: Path, what: str, fix: str) -> list[str]:
 
 def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out: Path,
                   manifest_path: Path = MANIFEST, rise_dirs: list[Path] = (), sim2sim: Path | None = None,
-                  methods_table: Path | None = None) -> str:
+                  methods_table: Path | None = None, blind_eval: Path | None = None) -> str:
     manifest = read_json(manifest_path, "manifest")
     tough = read_json(eval_dir / "eval_tough.json", "tough evaluation")
     failure = read_json(eval_dir / "eval_perception_failure.json", "perception-failure evaluation")
@@ -128,6 +132,13 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                           tough_markdown(tough))
     lines += eval_section("Perception failure: height map zero from the first step (the comparison table)", failure,
                           perception_failure_markdown(failure))
+    if blind_eval is not None:  # the same protocol on stage1.pt: the blind agent that owns the stairs in MBC
+        blind = read_json(blind_eval / "eval_perception_failure.json", "blind-agent evaluation")
+        if "blind agent only" not in blind["controller"]:
+            raise SystemExit(f"[results] {blind_eval} holds an evaluation of {blind['controller']}, not of a stage-1 "
+                             f"checkpoint (fix: {FIXES['blind-agent evaluation']})")
+        lines += eval_section("Perception failure, the stage-1 blind agent alone", blind,
+                              perception_failure_markdown(blind))
     if plays:
         lines += play_section(plays)
     rises = [read_json(d / "play.json", "play summary") for d in rise_dirs]
@@ -157,11 +168,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--sim2sim", type=Path, default=None, help="mbc_rl.sim2sim.table's Markdown (--out), as a section")
     p.add_argument("--methods-table", type=Path, default=None,
                    help="mbc_rl.eval --methods' Markdown (methods_perception_failure.md), as a section")
+    p.add_argument("--blind-eval", type=Path, default=None,
+                   help="mbc_rl.eval --protocol perception-failure --out dir of stage1.pt, as a section")
     p.add_argument("--manifest", type=Path, default=MANIFEST)
     p.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     args = p.parse_args(argv)
     write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises, args.sim2sim,
-                  args.methods_table)
+                  args.methods_table, args.blind_eval)
     print(f"[results] wrote {args.out}")
 
 

@@ -231,6 +231,22 @@ def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_ev
         write_results(tmp_path, [], [], tmp_path / "RESULTS.md")  # no evaluations there: the command that makes them
 
 
+def test_results_md_takes_the_blind_agents_evaluation_as_a_section(tiny_evals, tmp_path, one_thread):
+    from scripts.write_results import write_results
+
+    eval_dir, _, _ = tiny_evals
+    with pytest.raises(SystemExit, match="not of a stage-1 checkpoint"):  # a stage-2 (here untrained) controller's
+        write_results(eval_dir, [], [], tmp_path / "RESULTS.md", blind_eval=eval_dir)
+    blind_dir = tmp_path / "eval_blind"
+    with contextlib.redirect_stdout(io.StringIO()):
+        blind = eval_main(["--protocol", "perception-failure", "--checkpoint", "resources/policies/go2_mbc/stage1.pt",
+                           "--num-envs", "2", "--steps", "60", "--out", str(blind_dir), *TINY])
+    text = write_results(eval_dir, [], [], tmp_path / "RESULTS.md", blind_eval=blind_dir)
+    section = text.split("## Perception failure, the stage-1 blind agent alone")[1]
+    assert "blind agent only" in section and f"| **ours** | {blind['ours']['Up Stair Success']:.0f} % |" in section
+    assert "--checkpoint resources/policies/go2_mbc/stage1.pt" in section
+
+
 def test_results_md_takes_the_sim_to_sim_table_as_a_section(tiny_evals, tmp_path):
     from scripts.write_results import write_results
 

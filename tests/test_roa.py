@@ -116,6 +116,7 @@ def test_stop_gradients_in_the_loss_terms():
 
 def test_ppo_loss_is_the_documented_sum():
     alg, env, _ = make_alg()
+    alg.action_penalty_coef = 0.1  # the stage-1 table's value (ours is 0): the term must enter the sum
     rollout(alg, env, it=1)
     alg.begin_iteration(3500)  # ramp halfway: coef 0.05
     batch = one_batch(alg)

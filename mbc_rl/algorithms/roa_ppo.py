@@ -68,7 +68,7 @@ class RoaPPO(BasePPO):
         actor: RoaActor,
         critic: MLPModel,
         storage: RolloutStorage,
-        action_penalty_coef: float = 0.1,
+        action_penalty_coef: float = 0.0,
         action_penalty_reduction: str = "mean",
         history_encoder_interval: int = 20,
         roa_reg_coef_start: float = 0.0,
