@@ -1,5 +1,6 @@
 """Pins the first two CPU training iterations of stage 1 and of stage 2 (fixed seed, the fake env) to the numbers
 the code produced before the runner/PPO refactor (issue #28): losses, the rollouts' actions, tau and the weights.
+Re-pinned once since, for an intended change: the stage-1 action penalty 0.1 -> 0 (stage 2 starts from stage 1).
 
 A refactor that keeps behaviour keeps these numbers. To re-pin after an intended change of behaviour:
     OMP_NUM_THREADS=1 .venv/bin/python -m tests.test_pinned_training   # rewrites tests/data/pinned_training.json
