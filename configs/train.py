@@ -70,7 +70,7 @@ class BlindPpoCfg(PpoCfg):
     # same weights on the box terrain it climbs 100 % of up stairs against 92 % with 0.1 (DESIGN.md, "ROA-PPO")
     action_penalty_coef: float = 0.0
     # (ours) on mean_i mean_j mu_ij^2: with "sum" (the P form) the first GPU run's mean actions shrank to 0.024 rad
-    # offsets and the robots stood still (DESIGN.md, "The blind action penalty")
+    # offsets and the robots stood still (DESIGN.md, "ROA-PPO")
     action_penalty_reduction: str = "mean"
 
 

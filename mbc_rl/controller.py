@@ -41,6 +41,7 @@ from mbc_rl.obs_layout import BLIND_ACTION, BLIND_ACTION_NOW, HEIGHTMAP, HISTORY
 SHIPPED_DIR = Path(__file__).resolve().parents[1] / "resources" / "policies" / "go2_mbc"  # scripts/ship_policy.py
 DEPLOY_INPUTS = MbcDeployPolicy.INPUTS
 DEPLOY_OUTPUTS = ("joint_targets", "actions", "a_percep")
+BLIND_ONLY = "blind agent only"  # in the source of a stage-1 checkpoint's controller (scripts/write_results.py reads it)
 
 
 class DeployController(nn.Module):
@@ -281,7 +282,7 @@ def load_controller(path: str | os.PathLike, device: str | torch.device = "cpu",
                               zero_init_output=True)
         policy, tau = MbcDeployPolicy(blind.actor.eval(), percep).to(device).eval(), blind.tau
         edge_tau = state.get("vae_edge_tau")
-        source = f"stage-1 checkpoint {path} (iteration {state['iter']}; blind agent only)"
+        source = f"stage-1 checkpoint {path} (iteration {state['iter']}; {BLIND_ONLY})"
     else:
         raise ValueError(f"{path}: not an mbc checkpoint (format {fmt!r}; expected {MULTI_AGENT_FORMAT} from "
                          f"train.py --stage 2, {CHECKPOINT_FORMAT} from --stage 1 or {POLICY_FORMAT} from --method)")

@@ -23,6 +23,7 @@ import os
 import shutil
 from pathlib import Path
 
+from mbc_rl.controller import BLIND_ONLY
 from mbc_rl.eval import perception_failure_markdown, tough_markdown
 
 MANIFEST = Path("resources/policies/go2_mbc/manifest.json")
@@ -134,7 +135,7 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                           perception_failure_markdown(failure))
     if blind_eval is not None:  # the same protocol on stage1.pt: the blind agent that owns the stairs in MBC
         blind = read_json(blind_eval / "eval_perception_failure.json", "blind-agent evaluation")
-        if "blind agent only" not in blind["controller"]:
+        if BLIND_ONLY not in blind["controller"]:
             raise SystemExit(f"[results] {blind_eval} holds an evaluation of {blind['controller']}, not of a stage-1 "
                              f"checkpoint (fix: {FIXES['blind-agent evaluation']})")
         lines += eval_section("Perception failure, the stage-1 blind agent alone", blind,
