@@ -153,8 +153,10 @@ def stairs(width: float = 0.31, height: float = 0.13, direction: str = "up", num
                    stairs_layout="straight")
 
 
-def discrete(max_height: float = 0.15, num_rows: int = 5, num_cols: int = 5) -> TerrainCfg:
-    """Default: the "Comparison" caption's discrete terrain (maximum height 0.15)."""
+def discrete(max_height: float = 0.15, num_rows: int = 4, num_cols: int = 16) -> TerrainCfg:
+    """Default: the "Comparison" caption's discrete terrain (maximum height 0.15). Robots spawn in row 0 and walk +x,
+    so each column is one course: 16 of them, since 5 made the 64-robot protocol 5 courses (DESIGN.md, "Courses that
+    do what their names say"); 4 rows hold the 20 m ahead of a spawn."""
     return _layout("discrete", num_rows, num_cols, discrete_height=(max_height, max_height))
 
 

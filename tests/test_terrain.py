@@ -112,6 +112,19 @@ def test_protocol_stairs_only_climb_or_only_descend(direction, sign):
     assert steps >= (24.0 - 1.0) / 0.31 - 2  # one riser per tread, all the way
 
 
+def test_protocol_discrete_is_sixteen_courses():
+    """Robots spawn in row 0 and walk +x, so a column is a course: with 5 columns the 64-robot protocol measured 5
+    courses (one lane failed 10 of its 13 robots, another none). Every lane's 20 m ahead is its own."""
+    t = Terrain(tc.discrete())
+    assert t.num_cols >= 16
+    x0, y0 = t.tile_origins[0, :, 0], t.tile_origins[0, :, 1]
+    ahead = np.arange(0.0, 20.0, 0.05)
+    profiles = [t.height_at(np.stack([x + ahead, np.full_like(ahead, y)], axis=-1)) for x, y in zip(x0, y0)]
+    assert len({np.round(p, 4).tobytes() for p in profiles}) == t.num_cols
+    assert all(p.max() >= 0.15 - 1e-6 for p in profiles)  # every course meets the tallest boxes
+    assert t.tile_origins.shape[0] * t.cfg.tile_size - x0[0] >= 20.0  # the rows hold the 20 m of a run
+
+
 def test_straight_stairs_share_no_grid_with_other_types():
     with pytest.raises(ValueError, match="straight"):
         Terrain(TerrainCfg(mix={"stairs_up": 0.5, "slope": 0.5}, num_rows=1, num_cols=2, stairs_layout="straight"))
