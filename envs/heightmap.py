@@ -54,6 +54,21 @@ class TerrainHeightSampler:
         return torch.where(fu >= fv, lower, upper)
 
 
+def ground_along_x(heights, xy: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """[..., S] ground under each point xy [..., 2] shifted by offsets [..., S] m along +x (heights: a sampler's)."""
+    xs = xy[..., 0:1] + offsets
+    return heights(torch.stack([xs, xy[..., 1:2].expand_as(xs)], dim=-1))
+
+
+def rise_ahead(heights, xy: torch.Tensor, rise: float, look: float, step: float) -> torch.Tensor:
+    """[...] distance (m) along +x from each point xy [..., 2] to the first ground at least `rise` m above the ground
+    under it, searched every `step` m up to `look` m (NaN: none): how far a foot is from the next step's face."""
+    ds = torch.arange(0.0, look + step / 2, step, device=xy.device)
+    raised = ground_along_x(heights, xy, ds.expand(*xy.shape[:-1], -1)) - heights(xy)[..., None] >= rise
+    first = ds[raised.float().argmax(dim=-1)]
+    return torch.where(raised.any(dim=-1), first, torch.full_like(first, float("nan")))
+
+
 def _ids_to_mask(env_ids: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:
     mask = torch.zeros(num_envs, dtype=torch.bool, device=device)
     mask[env_ids] = True

@@ -16,6 +16,7 @@ from typing import Callable
 import torch
 
 from configs.terrain import discrete
+from envs.heightmap import ground_along_x, rise_ahead
 from mbc_rl import metrics
 from mbc_rl.controller import load_controller
 from mbc_rl.rollout import make_protocol_env, rollout
@@ -24,24 +25,15 @@ Heights = Callable[[torch.Tensor], torch.Tensor]
 FRONT, HIND = [0, 1], [2, 3]  # FL FR RL RR (the env's foot order)
 
 
-def ground_along_x(heights: Heights, feet_xy: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
-    """[..., S] ground at each foot shifted by offsets [..., S] m along +x."""
-    xs = feet_xy[..., 0:1] + offsets
-    return heights(torch.stack([xs, feet_xy[..., 1:2].expand_as(xs)], dim=-1))
-
-
 def face_ahead(heights: Heights, feet_xy: torch.Tensor, face: float, ahead: float, step: float = 0.01):
     """Per foot [..., 4]: whether ground >= `face` m above the foot's own stands within `ahead` m along +x, the
     distance to it (NaN: none), the width along x of that raised ground (up to 1 m), and the ground under the foot."""
     under = heights(feet_xy)
-    ds = torch.arange(0.0, ahead + step / 2, step, device=feet_xy.device).expand(*under.shape, -1)
-    raised = ground_along_x(heights, feet_xy, ds) - under[..., None] >= face
-    hit = raised.any(dim=-1)
-    nan = torch.full_like(under, float("nan"))
-    dist = torch.where(hit, ds[..., 0] + step * raised.float().argmax(dim=-1), nan)
+    dist = rise_ahead(heights, feet_xy, face, ahead, step)
+    hit = ~dist.isnan()
     span = torch.arange(0.0, 1.0 + step / 2, step, device=feet_xy.device)
     on_top = ground_along_x(heights, feet_xy, torch.nan_to_num(dist)[..., None] + span) - under[..., None] >= face / 2
-    width = torch.where(hit, on_top.int().cumprod(dim=-1).sum(dim=-1) * step, nan)  # up to the first drop
+    width = torch.where(hit, on_top.int().cumprod(dim=-1).sum(dim=-1) * step, dist)  # up to the first drop
     return hit, dist, width, under
 
 
@@ -77,22 +69,21 @@ def main(argv: list[str] | None = None) -> None:
     stuck = metrics.stuck(traj.x, w)
     half_platform = env.terrain.cfg.platform_size / 2
     robots, counts = [], {}
-    if len(failed):
-        t0 = (fail[failed] - w).clamp_min(0)  # the stall window's start
-        xy = feet[t0, failed]
-        hit, _, width, _ = face_ahead(env.heightmap_sensor.sampler.heights, xy, args.face, args.ahead)
-        kinds = classify(hit)
-        for i, k in enumerate(failed.tolist()):
-            f = int(fail[k])
-            how = "stuck" if stuck[f, k] else "reset" if traj.reset[f, k] else "tilt"
-            from_spawn = float(traj.x[f, k] - traj.origin[k, 0])
-            widths = width[i][hit[i]]
-            robots.append({"robot": k, "failure": how, "time_s": round(f * traj.dt, 2),
-                           "x_from_spawn_m": round(from_spawn, 2), "stall": kinds[i],
-                           "feet_facing_FL_FR_RL_RR": "".join(str(v) for v in hit[i].int().tolist()),
-                           "face_box_width_m": round(widths.min().item(), 2) if len(widths) else None})
-            key = f"{how}/{kinds[i]}"
-            counts[key] = counts.get(key, 0) + 1
+    t0 = (fail[failed] - w).clamp_min(0)  # the stall window's start
+    xy = feet[t0, failed]
+    hit, _, width, _ = face_ahead(env.heightmap_sensor.sampler.heights, xy, args.face, args.ahead)
+    kinds = classify(hit)
+    for i, k in enumerate(failed.tolist()):
+        f = int(fail[k])
+        how = "stuck" if stuck[f, k] else "reset" if traj.reset[f, k] else "tilt"
+        from_spawn = float(traj.x[f, k] - traj.origin[k, 0])
+        widths = width[i][hit[i]]
+        robots.append({"robot": k, "failure": how, "time_s": round(f * traj.dt, 2),
+                       "x_from_spawn_m": round(from_spawn, 2), "stall": kinds[i],
+                       "feet_facing_FL_FR_RL_RR": "".join(str(v) for v in hit[i].int().tolist()),
+                       "face_box_width_m": round(widths.min().item(), 2) if len(widths) else None})
+        key = f"{how}/{kinds[i]}"
+        counts[key] = counts.get(key, 0) + 1
     near = [r for r in robots if r["x_from_spawn_m"] < half_platform + 0.6]
     narrow = [r for r in robots if r["face_box_width_m"] is not None and r["face_box_width_m"] < 0.5]
     print(json.dumps({

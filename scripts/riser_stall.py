@@ -15,6 +15,7 @@ from typing import Callable
 
 import torch
 
+from envs.heightmap import rise_ahead
 from mbc_rl.checkpoint import action_noise_std
 from mbc_rl.controller import load_controller
 from mbc_rl.rollout import STAIR_RISE, make_protocol_env, play_terrain
@@ -26,11 +27,7 @@ def riser_gap(heights: Callable[[torch.Tensor], torch.Tensor], feet_xy: torch.Te
               step: float = 0.005) -> torch.Tensor:
     """[...] distance (m) along +x from each foot centre to the first point whose ground is rise / 2 higher than the
     ground under the foot (NaN: none within LOOK)."""
-    ds = torch.arange(0.0, LOOK + step / 2, step, device=feet_xy.device)
-    ahead = feet_xy[..., None, :] + torch.stack([ds, torch.zeros_like(ds)], dim=-1)
-    higher = heights(ahead) - heights(feet_xy)[..., None] > rise / 2
-    first = ds[higher.float().argmax(dim=-1)]
-    return torch.where(higher.any(dim=-1), first, torch.full_like(first, float("nan")))
+    return rise_ahead(heights, feet_xy, rise / 2, LOOK, step)
 
 
 def tread_index(heights: Callable[[torch.Tensor], torch.Tensor], feet_xy: torch.Tensor, ground0: torch.Tensor,

@@ -30,7 +30,15 @@ def test_ab_needs_both_settings(tmp_path):
 
 def test_ab_trains_one_stage_per_call(tmp_path):
     result = ab(tmp_path, AB_A="seed=1", AB_B="seed=2", S1="60", S2="60")
-    assert result.returncode == 2 and "one stage per call" in result.stderr
+    assert result.returncode == 2 and "one stage per run" in result.stderr
+    assert not (tmp_path / "runs").exists()
+
+
+def test_ab_runs_may_train_different_stages_but_not_both(tmp_path):
+    both = ab(tmp_path, AB_A="seed=1", AB_B="seed=2", S1="60", VARS_B="S2=60")
+    assert both.returncode == 2 and "run b has both" in both.stderr
+    bad = ab(tmp_path, AB_A="seed=1", AB_B="seed=2", VARS_A="s2")
+    assert bad.returncode == 2 and "VARS_A" in bad.stderr and "NAME=VALUE" in bad.stderr
     assert not (tmp_path / "runs").exists()
 
 
@@ -38,6 +46,10 @@ def test_ab_needs_a_third_run_before_a_fourth(tmp_path):
     result = ab(tmp_path, AB_A="seed=1", AB_B="seed=2", AB_D="seed=4")
     assert result.returncode == 2 and "AB_C" in result.stderr
     assert not (tmp_path / "runs").exists()
+    own = ab(tmp_path, DEVICE="cpu", AB_A="seed=1", AB_B="seed=2", VARS_A="NUM_ENVS=8")  # trains nothing (S1 = S2 = 0)
+    assert own.returncode == 0, own.stderr
+    assert "[a] device_train.sh: S1=0 S2=0 NUM_ENVS=8 " in own.stdout
+    assert "[b] device_train.sh: S1=0 S2=0 NUM_ENVS=4096 " in own.stdout
 
 
 @pytest.mark.parametrize("runs", [2, 4])

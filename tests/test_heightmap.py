@@ -364,3 +364,17 @@ def test_random_schedule_fraction_and_start():
     assert f.off_start[torch.isfinite(f.off_start)].max() <= 5.0
     with pytest.raises(ValueError):
         PerceptionFailure(PerceptionFailureCfg(mode="sometimes"), 2, "cpu")
+
+
+def test_rise_ahead_is_the_distance_to_the_first_face_high_enough():
+    from envs.heightmap import rise_ahead
+
+    def step_at_x1(xy):  # 0.05 m from x = 1, 0.15 m from x = 1.5
+        return torch.where(xy[..., 0] >= 1.5, 0.15, torch.where(xy[..., 0] >= 1.0, 0.05, 0.0))
+
+    xy = torch.tensor([[0.8, 0.0], [0.8, 3.0], [1.6, 0.0]])
+    low = rise_ahead(step_at_x1, xy, rise=0.04, look=1.0, step=0.01)
+    high = rise_ahead(step_at_x1, xy, rise=0.1, look=1.0, step=0.01)
+    assert torch.allclose(low[:2], torch.tensor([0.2, 0.2]), atol=0.011) and torch.isnan(low[2])
+    assert torch.allclose(high[:2], torch.tensor([0.7, 0.7]), atol=0.011) and torch.isnan(high[2])
+    assert torch.isnan(rise_ahead(step_at_x1, xy[:1], rise=0.1, look=0.5, step=0.01)).all()  # beyond the search
