@@ -1,6 +1,7 @@
 """Where and how a gait stalls on the protocol's discrete course (boxes up to 0.15 m, 1 m/s, map zero): for every
 robot that fails, the failure (stuck or tilt), how far from its spawn, and at the start of its last 2 s, which feet
-stand below a face (ground >= --face m higher within --ahead m along +x) and how wide that face's box is along x.
+stand below a face (ground >= --face m higher within --ahead m along +x), how wide that face's box is along x, and
+how high each foot rose above the ground below it during those 2 s.
 A stall is "front" where a front foot faces a box, "hind" where only hind feet do (the front feet got past its
 face), "other" where no foot does. The policy acts deterministically, as in the protocol.
 
@@ -37,6 +38,13 @@ def face_ahead(heights: Heights, feet_xy: torch.Tensor, face: float, ahead: floa
     return hit, dist, width, under
 
 
+def peak_lift(lift: torch.Tensor, start: torch.Tensor, end: torch.Tensor, robots: torch.Tensor) -> torch.Tensor:
+    """[K, 4] each foot's highest gap to the ground below it (lift [T + 1, N, 4]) over steps start..end of robots."""
+    t = torch.arange(lift.shape[0], device=lift.device)[:, None]
+    inside = (t >= start[None]) & (t <= end[None])  # [T + 1, K]
+    return torch.where(inside[..., None], lift[:, robots], float("-inf")).amax(dim=0)
+
+
 def classify(hit: torch.Tensor) -> list[str]:
     """Per robot [N, 4] feet facing a box -> "front" (a front foot does), "hind" (only hind feet do) or "other"."""
     front, hind = hit[:, FRONT].any(dim=1), hit[:, HIND].any(dim=1)
@@ -59,10 +67,14 @@ def main(argv: list[str] | None = None) -> None:
     env = make_protocol_env("go2_mbc", args.num_envs, args.device, discrete(args.max_height), args.steps, drop_step=0)
     ctl = load_controller(args.checkpoint, args.device, "go2_mbc")
     feet = torch.zeros(args.steps + 1, args.num_envs, 4, 2, device=env.device)
-    feet[0] = env.foot_positions()[..., :2]
+    lift = torch.zeros(args.steps + 1, args.num_envs, 4, device=env.device)  # each foot's gap to the ground below it
+
+    def record(t, e):
+        feet[t], lift[t] = e.foot_positions()[..., :2], e.foot_clearance()
+
+    record(0, env)
     with torch.no_grad():
-        traj = rollout(env, ctl, args.steps, drop_step=0,
-                       on_step=lambda t, e: feet.__setitem__(t, e.foot_positions()[..., :2]))
+        traj = rollout(env, ctl, args.steps, drop_step=0, on_step=record)
     w = metrics.window_steps(traj.dt)
     fail = metrics.failure_step(traj.roll, traj.pitch, traj.reset, traj.x, w)
     failed = torch.nonzero(fail <= args.steps).flatten()
@@ -73,6 +85,7 @@ def main(argv: list[str] | None = None) -> None:
     xy = feet[t0, failed]
     hit, _, width, _ = face_ahead(env.heightmap_sensor.sampler.heights, xy, args.face, args.ahead)
     kinds = classify(hit)
+    peak = peak_lift(lift, t0, fail[failed], failed)
     for i, k in enumerate(failed.tolist()):
         f = int(fail[k])
         how = "stuck" if stuck[f, k] else "reset" if traj.reset[f, k] else "tilt"
@@ -81,15 +94,20 @@ def main(argv: list[str] | None = None) -> None:
         robots.append({"robot": k, "failure": how, "time_s": round(f * traj.dt, 2),
                        "x_from_spawn_m": round(from_spawn, 2), "stall": kinds[i],
                        "feet_facing_FL_FR_RL_RR": "".join(str(v) for v in hit[i].int().tolist()),
-                       "face_box_width_m": round(widths.min().item(), 2) if len(widths) else None})
+                       "face_box_width_m": round(widths.min().item(), 2) if len(widths) else None,
+                       "peak_lift_FL_FR_RL_RR_m": [round(v, 3) for v in peak[i].tolist()]})
         key = f"{how}/{kinds[i]}"
         counts[key] = counts.get(key, 0) + 1
+    hind_stalls = [i for i, k in enumerate(kinds) if k == "hind"]
     near = [r for r in robots if r["x_from_spawn_m"] < half_platform + 0.6]
     narrow = [r for r in robots if r["face_box_width_m"] is not None and r["face_box_width_m"] < 0.5]
     print(json.dumps({
         "checkpoint": args.checkpoint, "robots": args.num_envs, "steps": args.steps, "max_height_m": args.max_height,
         "success_rate": round(1.0 - len(failed) / args.num_envs, 4), "failures": len(failed),
         "by_failure_and_stall": dict(sorted(counts.items())),
+        "hind_stalls_median_peak_lift_m": {  # over each stall window: how high the feet rise in front of the face
+            "front": round(peak[hind_stalls][:, FRONT].median().item(), 3) if hind_stalls else None,
+            "hind": round(peak[hind_stalls][:, HIND].median().item(), 3) if hind_stalls else None},
         f"within_{half_platform + 0.6:.1f}_m_of_spawn": len(near), "facing_a_box_narrower_than_0.5_m": len(narrow),
         "per_robot": robots,
     }, indent=2))

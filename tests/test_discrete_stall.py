@@ -10,7 +10,7 @@ import pytest
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from scripts.discrete_stall import classify, face_ahead, main  # noqa: E402
+from scripts.discrete_stall import classify, face_ahead, main, peak_lift  # noqa: E402
 
 
 def strip_at_x1(xy: torch.Tensor) -> torch.Tensor:
@@ -43,3 +43,13 @@ def test_stall_names():
 def test_too_few_steps_is_named_before_the_env_is_built():
     with pytest.raises(SystemExit, match="stall window"):
         main(["--steps", "50"])
+
+
+def test_peak_lift_is_each_robots_highest_gap_inside_its_own_window():
+    lift = torch.zeros(6, 3, 4)
+    lift[1, 0, 2] = 0.30  # robot 0, before its window
+    lift[3, 0, 2] = 0.12
+    lift[4, 2, 0] = 0.08  # robot 2
+    lift[5, 2, 0] = 0.50  # robot 2, after its window
+    peak = peak_lift(lift, start=torch.tensor([2, 2]), end=torch.tensor([4, 4]), robots=torch.tensor([0, 2]))
+    torch.testing.assert_close(peak, torch.tensor([[0.0, 0.0, 0.12, 0.0], [0.08, 0.0, 0.0, 0.0]]))
