@@ -120,7 +120,9 @@ class RewardScales:
 @dataclass
 class RewardCfg:
     scales: RewardScales = field(default_factory=RewardScales)
-    tracking_sigma: float = 0.25  # the table's sigma
+    # the table's sigma is 0.25; 0.15 (ours) pays the last 0.1 m/s of a 1 m/s command enough to walk it: flat 0.88 ->
+    # 0.95 m/s (docs/experiments/2026-12-22_sigma_lookahead_ab.md)
+    tracking_sigma: float = 0.15
     # the frame the linear-velocity command is tracked in: "base" (legged_gym) or "heading", the world velocity seen
     # from the heading target, so walking off the heading pays nothing: the paper's "will not be rewarded if they fail
     # to follow the desired heading" (DESIGN.md, "Rewards"; needs commands.heading_command)
@@ -133,8 +135,8 @@ class RewardCfg:
     swing_height_target: float = 0.10  # m above the ground below the foot (feet_clearance): clears 0.08 m risers
     # (ours) feet_clearance measures from the highest ground within this many m ahead of the foot (along the base
     # heading, every 0.05 m): a foot nearing a riser must rise above its nose, where the ground right below the foot
-    # (0, the default) asks it to clear the lower tread only
-    swing_lookahead: float = 0.0
+    # (0) asks it to clear the lower tread only; 0.1 trained the shipped stage1.pt (2026-12-22_sigma_lookahead_ab.md)
+    swing_lookahead: float = 0.1
     # (ours; legged_gym and extreme-parkour, whose set the table is) clip each living step's total at 0, the termination
     # charged after the clip: unclipped, a robot pressing its head on a riser pays -0.4 a step (collision -20 x dt)
     # and a fall only -0.1 once, so ending the episode paid (DESIGN.md, "Pricing a fall")

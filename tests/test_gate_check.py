@@ -2,25 +2,35 @@
 
 from __future__ import annotations
 
+import json
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from scripts.gate_check import gate_check  # noqa: E402
 
+STAGE2 = "resources/policies/go2_mbc/stage2.pt"
+SHIPPED_TAU = json.loads(Path("resources/policies/go2_mbc/manifest.json").read_text())["stage2"]["tau"]
 
-def test_gate_check_reads_every_type_and_tells_gaps_from_stairs(one_thread):
-    out = gate_check("resources/policies/go2_mbc/stage2.pt", maps=64)
-    assert out["tau"] == pytest.approx(0.0161, abs=1e-4)
+
+def test_gate_check_reads_every_type_and_tells_gaps_from_stairs(one_thread, tmp_path):
+    state = torch.load(STAGE2, map_location="cpu", weights_only=False)
+    assert 0.15 < state["edge_tau"] < 0.3  # the shipped file carries the edge threshold it trained with
+    state["edge_tau"] = None  # as a stage-2 file from before the edge test
+    before_edge_test = tmp_path / "stage2.pt"
+    torch.save(state, before_edge_test)
+    out = gate_check(str(before_edge_test), maps=64)
+    assert out["tau"] == pytest.approx(SHIPPED_TAU, abs=1e-6)
     types = out["types"]
     assert set(types) >= {"stairs_up", "gap", "pillars"} and types["stairs_up"]["stage1_type"]
     for name in ("clean", "noisy"):
         assert types["stairs_up"][name]["familiar"] >= 0.9  # the VAE trained on stairs: familiar
         assert types["gap"][name]["familiar"] <= 0.5  # a 1 m deep gap in view is not
     assert types["flat"]["clean"]["E_median"] < types["flat"]["noisy"]["E_median"]  # noise alone raises E
-    # stage2.pt predates the edge test: its threshold is measured here, on the stage-1 types' maps
+    # a file from before the edge test: its threshold is measured here, on the stage-1 types' maps
     assert out["edge_tau_source"].startswith("measured") and 0.15 < out["edge_tau"] < 0.3
     for name, row in types.items():
         assert row["noisy"]["familiar_edge"] <= row["noisy"]["familiar"]  # both tests: never more familiar
@@ -32,10 +42,10 @@ def test_gate_check_reads_every_type_and_tells_gaps_from_stairs(one_thread):
 def test_gate_rollout_reads_the_runners_rates_and_the_edge_test_only_lowers_them(one_thread):
     from scripts.gate_rollout import gate_rollout
 
-    args = dict(checkpoint="resources/policies/go2_mbc/stage2.pt", num_envs=8, rollouts=1, device="cpu", env_set=[])
+    args = dict(checkpoint=STAGE2, num_envs=8, rollouts=1, device="cpu", env_set=[])
     paper = gate_rollout(**args, edge_tau=None, edge_test=False)
     strict = gate_rollout(**args, edge_tau=0.01, edge_test=True)  # any edge taller than 1 cm is new
-    assert paper["edge_tau"] is None and strict["edge_tau"] == 0.01 and paper["tau"] == pytest.approx(0.0161, abs=1e-4)
+    assert paper["edge_tau"] is None and strict["edge_tau"] == 0.01 and paper["tau"] == pytest.approx(SHIPPED_TAU, abs=1e-6)
     assert paper["rate_by_type"].keys() == strict["rate_by_type"].keys() and len(paper["rate_by_type"]) >= 2
     assert sum(paper["share_by_type"].values()) == pytest.approx(1.0)
     for t, rate in paper["rate_by_type"].items():
