@@ -28,12 +28,13 @@ def test_a_standing_robot_is_stalled_and_each_variant_prices_it(one_thread):
     script = load_script()
     steps, settle = 100, 60  # the spawn drop rocks the standing robot for about a second (Kd 1)
     env = make_protocol_env("go2_mbc", 2, "cpu", layouts.flat(), steps)
-    out = script.reward_rates(env, ConstantActions(torch.zeros(2, 12)), steps, ["rewards.tracking_sigma=0.125"], settle)
+    out = script.reward_rates(env, ConstantActions(torch.zeros(2, 12)), steps, ["rewards.tracking_sigma=0.25"], settle)
     assert out["samples"] == {"stalled": 2 * (steps - settle), "moving": 0} and out["ended"] == 0
-    env_rates, sharp = out["variants"]["env"], out["variants"]["rewards.tracking_sigma=0.125"]
+    env_rates, table = out["variants"]["env"], out["variants"]["rewards.tracking_sigma=0.25"]
     # v ~ 0 under v_cmd = 1: 1.5 exp(-1 / (2 sigma)) per second
-    assert env_rates["stalled"]["terms"]["tracking_lin_vel"] == pytest.approx(1.5 * math.exp(-2.0), rel=0.05)
-    assert sharp["stalled"]["terms"]["tracking_lin_vel"] == pytest.approx(1.5 * math.exp(-4.0), rel=0.1)
+    sigma = env.cfg.rewards.tracking_sigma
+    assert env_rates["stalled"]["terms"]["tracking_lin_vel"] == pytest.approx(1.5 * math.exp(-1 / (2 * sigma)), rel=0.1)
+    assert table["stalled"]["terms"]["tracking_lin_vel"] == pytest.approx(1.5 * math.exp(-2.0), rel=0.05)
     assert env_rates["stalled"]["terms"]["action_rate"] == 0.0  # the same action every step
     assert env_rates["stalled"]["total"] == pytest.approx(sum(env_rates["stalled"]["terms"].values()), abs=1e-3)
     assert env_rates["moving_minus_stalled"] == pytest.approx(-env_rates["stalled"]["total"])

@@ -32,7 +32,7 @@ CFG = RewardCfg()
 def test_tracking_lin_vel():
     s = make_state(commands=torch.tensor([[1.0, 0.0, 0.0], [0.5, 0.0, 0.0]]),
                    base_lin_vel=torch.tensor([[0.5, 0.5, 9.0], [0.5, 0.0, 0.0]]))
-    expected = torch.tensor([math.exp(-0.5 / (2 * 0.25)), 1.0])
+    expected = torch.tensor([math.exp(-0.5 / (2 * CFG.tracking_sigma)), 1.0])
     torch.testing.assert_close(R._reward_tracking_lin_vel(s, CFG), expected)
 
 
@@ -43,7 +43,7 @@ def test_tracking_lin_vel_in_the_heading_frame_pays_nothing_for_walking_off_the_
     base = R._reward_tracking_lin_vel(s, CFG)
     heading = R._reward_tracking_lin_vel(s, RewardCfg(tracking_frame="heading"))
     torch.testing.assert_close(base, torch.ones(2))  # ... which the base frame pays in full
-    torch.testing.assert_close(heading, torch.tensor([1.0, math.exp(-2.0 / (2 * 0.25))]))  # robot 1 walks across it
+    torch.testing.assert_close(heading, torch.tensor([1.0, math.exp(-2.0 / (2 * CFG.tracking_sigma))]))  # robot 1 walks across it
 
 
 def test_an_unknown_tracking_frame_is_an_error():
@@ -53,7 +53,7 @@ def test_an_unknown_tracking_frame_is_an_error():
 
 def test_tracking_ang_vel():
     s = make_state(commands=torch.tensor([[0, 0, 1.0], [0, 0, 0.0]]), base_ang_vel=torch.tensor([[5, 5, 0.5], [0, 0, 0.0]]))
-    torch.testing.assert_close(R._reward_tracking_ang_vel(s, CFG), torch.tensor([math.exp(-0.25 / 0.25), 1.0]))
+    torch.testing.assert_close(R._reward_tracking_ang_vel(s, CFG), torch.tensor([math.exp(-0.25 / CFG.tracking_sigma), 1.0]))
 
 
 def test_lin_vel_z_and_ang_vel_xy():
