@@ -151,7 +151,9 @@ def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 
         traj = rollout(env, setup.controller, steps, drop_step=0)
         m = metrics.perception_failure_metrics(traj.x, traj.roll, traj.pitch, traj.reset, traj.dt)
         causes = torch.bincount(m["cause"], minlength=len(metrics.FAILURE_CAUSES)).tolist()
+        wins = int(m["success"].sum().item())
         row = {"success_rate": m["success"].float().mean().item(), "mxd_m": m["x_displacement"].mean().item(),
+               "success_ci95": list(metrics.wilson_interval(wins, num_envs)),
                "failures": dict(zip(metrics.FAILURE_CAUSES[1:], causes[1:])),
                "map_max_abs": traj.heightmap_absmax.max().item(), "seconds": time.time() - start}
         if name in ("up", "down"):
@@ -175,12 +177,15 @@ def perception_failure_markdown(result: dict) -> str:
     lines = ["| Method | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 6 + "|",
              "| **ours** | " + " | ".join(fmt(list(result["ours"].values()))) + " |"]
     lines += [f"| paper: {name} | " + " | ".join(fmt(v)) + " |" for name, v in PAPER_COMPARISON.items()]
-    lines += ["", "| layout | success | MXD (m) | first flight | tilt | stuck | fault |", "|---" * 7 + "|"]
+    n = result["num_envs"]
+    lines += ["", f"| layout | success | 95 % interval ({n} robots) | MXD (m) | first flight | tilt | stuck | fault |",
+              "|---" * 8 + "|"]
     for name, row in result["layouts"].items():
         flight = f"{100 * row['first_flight_success_rate']:.1f} %" if "first_flight_success_rate" in row else "-"
+        lo, hi = metrics.wilson_interval(round(row["success_rate"] * n), n)  # from the rate: older JSON files too
         f = row["failures"]
-        lines.append(f"| {name} | {100 * row['success_rate']:.1f} % | {row['mxd_m']:.2f} | {flight} | {f['tilt']} | "
-                     f"{f['stuck']} | {f['fault']} |")
+        lines.append(f"| {name} | {100 * row['success_rate']:.1f} % | {100 * lo:.0f}-{100 * hi:.0f} % | "
+                     f"{row['mxd_m']:.2f} | {flight} | {f['tilt']} | {f['stuck']} | {f['fault']} |")
     return "\n".join(lines)
 
 

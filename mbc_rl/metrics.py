@@ -116,6 +116,18 @@ def tough_success(progress: torch.Tensor, target: float, roll: torch.Tensor, pit
     return reached_before_failure(progress, target, fail)
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The 95 % Wilson score interval of a success rate over n robots: the error bar the robot count alone puts on
+    it (49 of 64 robots: 65-85 %; 206 of 256: 75-85 %). Wilson, not the normal approximation, so it stays inside
+    [0, 1] at 0 % and 100 %."""
+    if n <= 0 or not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval needs 0 <= successes <= n and n > 0, got {successes} of {n}")
+    p, z2 = successes / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * (p * (1 - p) / n + z2 / (4 * n * n)) ** 0.5 / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def trial_rates(success: torch.Tensor, trials: int) -> torch.Tensor:
     """Success rate of each trial [trials]; robot i belongs to trial i % trials (every trial spans all columns)."""
     n = success.shape[0]

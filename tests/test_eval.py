@@ -112,6 +112,17 @@ def test_trials_interleave_the_robots_and_average():
         metrics.trial_rates(success[:7], 4)
 
 
+def test_the_success_interval_is_wilsons_and_narrows_with_more_robots():
+    lo, hi = metrics.wilson_interval(49, 64)  # 76.6 %: the 64-robot discrete rate of stage1.pt
+    assert (lo, hi) == (pytest.approx(0.6487, abs=1e-4), pytest.approx(0.8525, abs=1e-4))
+    lo4, hi4 = metrics.wilson_interval(196, 256)  # the same rate on 4x the robots: half as wide
+    assert lo < lo4 < 196 / 256 < hi4 < hi and (hi4 - lo4) == pytest.approx((hi - lo) / 2, rel=0.05)
+    assert metrics.wilson_interval(0, 8)[0] == 0.0 and metrics.wilson_interval(8, 8)[1] == 1.0  # stays in [0, 1]
+    assert metrics.wilson_interval(8, 8)[0] > 0.6  # but 8 of 8 is not proof of 100 %
+    with pytest.raises(ValueError, match="successes <= n"):
+        metrics.wilson_interval(9, 8)
+
+
 def test_first_true_and_healthy_until():
     mask = torch.tensor([[False, False], [True, False], [True, False]])
     assert metrics.first_true(mask).tolist() == [1, 3]
@@ -178,6 +189,8 @@ def test_both_protocols_end_to_end_on_a_tiny_setup(tiny_evals):
     assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in md
     # an untrained controller stands still: stuck once a whole 2 s window has passed
     assert pf["ours"]["Up Stair Success"] == 0.0 and saved["layouts"]["up"]["failures"]["stuck"] == 2
+    assert saved["layouts"]["up"]["success_ci95"] == [0.0, pytest.approx(0.6576, abs=1e-4)]  # 0 of 2 robots
+    assert "| up | 0.0 % | 0-66 % | " in md and "95 % interval (2 robots)" in md
     assert len(tough["rows"]) == 12 and all(len(r["trial_rates"]) == 2 for r in tough["rows"].values())
     md = (tmp_path / "eval_tough.md").read_text()
     assert "| 0.35 m | 0.0 % (sd 0.0) | 99.3 % | 0.30 m |" in md and "size 0.7, distance 1.3" in md
