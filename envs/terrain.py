@@ -240,6 +240,26 @@ def _under_boxes(h: np.ndarray, hs: float) -> np.ndarray:
     return np.clip(np.maximum(eroded - HIDDEN_DEPTH, h - HIDDEN_SLOPE * d), floor, h).astype(h.dtype)
 
 
+def _seal_seams(hf: np.ndarray, boxed: np.ndarray, floors: np.ndarray, b: int, T: int) -> None:
+    """Lower a box tile's edge samples to the lower side of each tile seam (not below its floor), in place. A box that
+    starts at a seam stands on its tile's first sample, so that sample is the box top, and the hfield cell before
+    the seam rose to it: a one-cell ramp (2 cm, 82 degrees at 0.15 m) in front of the box's vertical face. Hind feet
+    stalled there 17 times in 50 failures of the discrete course (DESIGN.md, "Vertical risers"). The box covers
+    the lowered sample, so nothing else shows."""
+    rows, cols = boxed.shape
+    for axis, n in ((0, rows), (1, cols)):  # seams between rows (across x), then between columns (across y)
+        for k in range(1, n):
+            ia, ib = b + k * T - 1, b + k * T  # the last sample of tile k - 1, the first of tile k
+            lo = np.minimum(hf.take(ia, axis), hf.take(ib, axis))
+            for m in range(rows if axis == 1 else cols):
+                span = slice(b + m * T, b + (m + 1) * T)
+                for tile, i in ((k - 1, ia), (k, ib)):
+                    r, c = (tile, m) if axis == 0 else (m, tile)
+                    if boxed[r, c]:
+                        idx = (i, span) if axis == 0 else (span, i)
+                        hf[idx] = np.maximum(lo[span], floors[r, c]).astype(hf.dtype)
+
+
 def column_types(mix: dict[str, float], num_cols: int) -> list[str]:
     """Columns per type by largest remainder (counts within 1 of share x num_cols), in mix order."""
     names = [k for k, v in mix.items() if v > 0]
@@ -298,6 +318,7 @@ class Terrain:
         # what MuJoCo gets: the hfield's samples (a box tile's block flat at its lowest point) and the box geoms
         self.hfield_heights = self.heights
         box_list: list[np.ndarray] = []
+        boxed, floors = np.zeros((rows, cols), dtype=bool), np.zeros((rows, cols))
         local = (np.arange(T) - T / 2) * hs  # integer offsets keep the tile exactly symmetric
         x, y = np.meshgrid(local, local, indexing="ij")
         cheb = np.round(np.maximum(np.abs(x), np.abs(y)), 9)
@@ -316,10 +337,13 @@ class Terrain:
                         if self.hfield_heights is self.heights:
                             self.hfield_heights = self.heights.copy()
                         self.hfield_heights[block] = _under_boxes(h, hs)
+                        boxed[r, c], floors[r, c] = True, float(h.min())
                         to_world = [(r + 0.5) * cfg.tile_size] * 2 + [(c + 0.5) * cfg.tile_size] * 2 + [0.0, 0.0]
                         box_list.append(np.asarray(boxes[0], dtype=np.float64).reshape(-1, 6) + to_world)
                 centre = np.array([(r + 0.5) * cfg.tile_size, (c + 0.5) * cfg.tile_size])
                 self.tile_origins[r, c] = (*centre, float(self.height_at(centre)))
+        if boxed.any():
+            _seal_seams(self.hfield_heights, boxed, floors, b, T)
         # [K, 6] world extents (x0, x1, y0, y1, z0, z1) of the box geoms
         self.boxes = np.concatenate(box_list) if box_list else np.zeros((0, 6))
 

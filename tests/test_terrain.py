@@ -99,6 +99,31 @@ def test_risers_are_vertical(layout, boxes):
         assert run.min() >= 0.005  # the test sees a ramp where there is one
 
 
+def test_a_box_face_at_a_tile_seam_is_vertical():
+    """A box that starts at a tile seam is a vertical face, as inside a tile: before the seams were sealed, the
+    hfield cell in front of it rose to the box top (a 2 cm, 82-degree ramp), and the discrete course's hind-foot
+    stalls gathered there. Every fifth seam sample where the ground steps up >= 5 cm along +x: a +x mj_ray 5 cm above
+    the lower side, from inside the last cell before the seam, hits a box within 1 mm of the seam."""
+    t = Terrain(small(tc.discrete(), num_rows=2, num_cols=2))
+    b, T = t.border_cells, t.tile_cells
+    ia, ib = b + T - 1, b + T  # the last sample of row 0, the first of row 1
+    spec = mujoco.MjSpec()
+    t.add_to_spec(spec)
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    seam_x = t.origin_xy[0] + ib * HS
+    geomid = np.zeros(1, dtype=np.int32)
+    faces = np.flatnonzero(t.heights[ib] - t.heights[ia] >= 0.05)
+    assert len(faces) >= 20  # the seed's boxes give the test faces to look at
+    for j in faces[::5]:
+        y = t.origin_xy[1] + j * HS + 0.0033  # off the cells' shared edges
+        start = np.array([seam_x - 0.015, y, t.heights[ia, j] + 0.05])
+        dist = mujoco.mj_ray(m, d, start, np.array([1.0, 0.0, 0.0]), None, 1, -1, geomid)
+        assert "box" in m.geom(geomid[0]).name and abs(dist - 0.015) < 0.001, \
+            f"y={y:.3f}: hit {m.geom(geomid[0]).name} at {dist - 0.015:+.4f} m from the seam"
+
+
 @pytest.mark.parametrize("direction,sign", [("up", 1.0), ("down", -1.0)])
 def test_protocol_stairs_only_climb_or_only_descend(direction, sign):
     """The course does what its name says for the 20 m a 1000-step run at 1 m/s covers (pyramid tiles made a 20 m
