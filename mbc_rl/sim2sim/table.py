@@ -2,7 +2,9 @@
 (sim2sim.json files), per controller, terrain and mode, with the commands that made each number.
 
     python -m mbc_rl.sim2sim.table --runs out/sim2sim --warp stage2.pt=out/eval_s2/eval_perception_failure.json \
-        --warp stage1.pt=out/eval_s1/eval_perception_failure.json --out out/sim2sim_table.md   # make results puts it in docs/RESULTS.md
+        --warp stage1.pt=out/eval_s1/eval_perception_failure.json --out out/sim2sim_table.md
+
+make results puts this table into docs/RESULTS.md.
 """
 
 from __future__ import annotations
