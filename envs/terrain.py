@@ -246,18 +246,17 @@ def _seal_seams(hf: np.ndarray, boxed: np.ndarray, floors: np.ndarray, b: int, T
     the seam rose to it: a one-cell ramp (2 cm, 82 degrees at 0.15 m) in front of the box's vertical face. Hind feet
     stalled there 17 times in 50 failures of the discrete course (DESIGN.md, "Vertical risers"). The box covers
     the lowered sample, so nothing else shows."""
-    rows, cols = boxed.shape
-    for axis, n in ((0, rows), (1, cols)):  # seams between rows (across x), then between columns (across y)
-        for k in range(1, n):
+    for axis in (0, 1):  # seams between rows (across x), then between columns (across y)
+        tiles_boxed, tiles_floor = (boxed, floors) if axis == 0 else (boxed.T, floors.T)  # [tiles across, along]
+        pad = (b, hf.shape[1 - axis] - b - tiles_boxed.shape[1] * T)  # the border along the seam is not a tile
+        for k in range(1, tiles_boxed.shape[0]):
             ia, ib = b + k * T - 1, b + k * T  # the last sample of tile k - 1, the first of tile k
             lo = np.minimum(hf.take(ia, axis), hf.take(ib, axis))
-            for m in range(rows if axis == 1 else cols):
-                span = slice(b + m * T, b + (m + 1) * T)
-                for tile, i in ((k - 1, ia), (k, ib)):
-                    r, c = (tile, m) if axis == 0 else (m, tile)
-                    if boxed[r, c]:
-                        idx = (i, span) if axis == 0 else (span, i)
-                        hf[idx] = np.maximum(lo[span], floors[r, c]).astype(hf.dtype)
+            for tile, i in ((k - 1, ia), (k, ib)):
+                on_box = np.pad(np.repeat(tiles_boxed[tile], T), pad)
+                floor = np.pad(np.repeat(tiles_floor[tile], T), pad)
+                line = hf[i] if axis == 0 else hf[:, i]  # a view: written in place
+                line[on_box] = np.maximum(lo, floor)[on_box]
 
 
 def column_types(mix: dict[str, float], num_cols: int) -> list[str]:
