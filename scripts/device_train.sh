@@ -24,15 +24,28 @@
 #   S2=0 EVAL=1 BENCH=1 bash scripts/device_train.sh                  # evaluate and bench the newest runs only
 #   DEVICE=cpu NUM_ENVS=16 S1=60 S2=60 EVAL=1 EVAL_ARGS="--num-envs 8 --steps 30 --trials 1 --envs-per-trial 4" \
 #     LOG_DIR=/tmp/runs OUT=/tmp/out bash scripts/device_train.sh     # CPU dry run (~3 min; then git checkout resources/)
-# Shipping writes resources/policies/go2_mbc/ (scripts/ship_policy.py), here as on the device.
+# METHOD (default mbc): what train.py --method trains, e.g. METHOD=baseline S1=500 (a rival) or METHOD=mbc_no_reg
+# S2=500 STAGE1_CKPT=... (an ablation: stage 2 from MBC's stage 1); its run directories are its configs' experiments.
+# Shipping writes resources/policies/<method's dir>/ (scripts/ship_policy.py), here as on the device.
 set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
 OUT=${OUT:-out}; RES=$(mktemp -d)/results; mkdir -p "$RES" "$LOG" "$OUT"  # results/ reaches $OUT as results.tgz
-TRAIN_SET=${TRAIN_SET:-}
+TRAIN_SET=${TRAIN_SET:-}; METHOD=${METHOD:-mbc}
+# METHOD's run directories, stage 1 and 2 (its configs' experiments; "-" for a stage it does not train)
+read -r EXP1 EXP2 < <(python -c "import sys; from mbc_rl.methods import get_method; m = get_method(sys.argv[1])
+print(*[m.train_cfg('go2_mbc', k).runner.experiment_name if k in m.stages else '-' for k in (1, 2)])" "$METHOD" 2>/dev/null)
+[ -n "${EXP2:-}" ] || { echo "device_train.sh: METHOD=$METHOD is not a method of train.py (mbc_rl/methods.py)" >&2; exit 2; }
+[ "$EXP1" = - ] && EXP1=""; [ "$EXP2" = - ] && EXP2=""
+for k in 1 2; do
+  secs=S$k; exp=EXP$k
+  if [ "${!secs}" -gt 0 ] && [ -z "${!exp}" ]; then
+    echo "device_train.sh: METHOD=$METHOD has no stage $k (fix: S$k=0; an ablation trains stage 2 from MBC's stage 1)" >&2; exit 2
+  fi
+done
 if [ -n "${STAGE1_CKPT:-}" ] && [ -n "${INIT_WEIGHTS2:-}" ]; then
   echo "device_train.sh: STAGE1_CKPT starts stage 2 afresh, INIT_WEIGHTS2 goes on from a stage-2 file: set one" >&2; exit 2
 fi
-echo "device_train.sh: S1=$S1 S2=$S2 NUM_ENVS=$N ENV_SET='${ENV_SET:-}' TRAIN_SET='$TRAIN_SET' SHIP=${SHIP:-1}"  # the log says what ran
+echo "device_train.sh: METHOD=$METHOD S1=$S1 S2=$S2 NUM_ENVS=$N ENV_SET='${ENV_SET:-}' TRAIN_SET='$TRAIN_SET' SHIP=${SHIP:-1}"  # the log says what ran
 if [ "${CHECK:-0}" = 1 ]; then  # the CUDA-only tests first (CUDA graphs vs eager): results/check.log
   python -m pytest -q -p no:cacheprovider tests/test_graphed_update.py > "$RES/check.log" 2>&1; checked=$?
   tail -n 3 "$RES/check.log"
@@ -54,17 +67,17 @@ bench() {  # the training bench (BENCH=1: after training, BENCH=first: before it
 [ "${BENCH:-0}" = first ] && bench
 resume=(); [ "${RESUME:-0}" = 1 ] && resume=(--resume)
 [ -n "${INIT_WEIGHTS:-}" ] && [ "${RESUME:-0}" != 1 ] && resume=(--init-weights "$INIT_WEIGHTS")  # e.g. the shipped stage1.pt
-train=(--task go2_mbc --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
+train=(--task go2_mbc --method "$METHOD" --num-envs "$N" --device "$DEV" --max-iterations 100000 --log-dir "$LOG"
        --train-set runner.save_interval="$SAVE")
 for kv in $TRAIN_SET; do train+=(--train-set "$kv"); done  # e.g. TRAIN_SET="percep_policy.max_std=0.3"
 for kv in ${ENV_SET:-}; do train+=(--set "$kv"); done  # e.g. ENV_SET="terrain.max_init_level=7"
 newest_run() { ls -d "$LOG/$1"/*/ 2>/dev/null | sort | tail -1; }  # run directories are named by start time
 newest_ckpt() { local run; run=$(newest_run "$1"); [ -n "$run" ] && ls -t "$run"/model_*.pt 2>/dev/null | head -1; }
 trained() {  # "K CHECKPOINT" per stage this call trained (S<K> > 0), its newest checkpoint
-  local k=0 exp secs ckpt
-  for exp in go2_mbc go2_mbc_stage2; do
-    k=$((k + 1)); secs=S$k; [ "${!secs}" -gt 0 ] || continue
-    ckpt=$(newest_ckpt "$exp"); [ -n "$ckpt" ] && echo "$k $ckpt"
+  local k exp secs ckpt
+  for k in 1 2; do
+    secs=S$k; exp=EXP$k; [ "${!secs}" -gt 0 ] || continue
+    ckpt=$(newest_ckpt "${!exp}"); [ -n "$ckpt" ] && echo "$k $ckpt"
   done
 }
 full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resumable) into $OUT as <EXP>.pt; over the
@@ -76,7 +89,7 @@ full_ckpt() {  # full_ckpt EXP: EXP's newest full checkpoint (optimizers: resuma
 }
 pack_results() {  # $OUT/results.tgz: results/ (logs, check, bench, eval) with each stage's newest TensorBoard run
   local exp run
-  for exp in go2_mbc go2_mbc_stage2; do
+  for exp in $EXP1 $EXP2; do
     run=$(newest_run "$exp"); [ -n "$run" ] || continue
     tar czf "$RES/$exp.runs.tgz" -C "$LOG" --exclude='model_*.pt' "$exp/$(basename "$run")"
   done
@@ -90,31 +103,32 @@ train_stage() {  # train_stage K EXP SECONDS ARGS...: a call cut short (time lim
   kill "$snap" 2>/dev/null; wait "$snap" 2>/dev/null
   full_ckpt "$exp"
 }
-[ "$S1" -gt 0 ] && train_stage 1 go2_mbc "$S1" "${train[@]}" "${resume[@]}"
+[ "$S1" -gt 0 ] && train_stage 1 "$EXP1" "$S1" "${train[@]}" "${resume[@]}"
 resume2=(); [ "${RESUME2:-0}" = 1 ] && resume2=(--resume)
 [ -n "${STAGE1_CKPT:-}" ] && [ "${RESUME2:-0}" != 1 ] && resume2=(--stage1-checkpoint "$STAGE1_CKPT")  # e.g. the shipped stage1.pt
 [ -n "${INIT_WEIGHTS2:-}" ] && [ "${RESUME2:-0}" != 1 ] && resume2=(--init-weights "$INIT_WEIGHTS2")  # e.g. the shipped stage2.pt
-[ "$S2" -gt 0 ] && train_stage 2 go2_mbc_stage2 "$S2" "${train[@]}" "${resume2[@]}"
+[ "$S2" -gt 0 ] && train_stage 2 "$EXP2" "$S2" "${train[@]}" "${resume2[@]}"
 
 card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo cpu) | head -1)
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
 if [ "${SHIP:-1}" = 1 ]; then  # SHIP=0 (device_ab.sh with 3-4 runs): the checkpoint alone, shipped here later
   trained | while read -r stage ckpt; do  # package only what this call trained
-    python scripts/ship_policy.py "$ckpt" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
-      && cp "resources/policies/go2_mbc/stage$stage.pt" "$OUT/stage$stage.pt"
+    python scripts/ship_policy.py "$ckpt" --method "$METHOD" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
+      && cp "$(python scripts/ship_policy.py --method "$METHOD" --stage "$stage" --print-dest)" "$OUT/"
   done
-  [ -f resources/policies/go2_mbc/manifest.json ] && cp resources/policies/go2_mbc/manifest.json "$OUT/"
+  manifest=$(dirname "$(python scripts/ship_policy.py --method "$METHOD" --stage "$([ -n "$EXP2" ] && echo 2 || echo 1)" --print-dest)")/manifest.json
+  [ -f "$manifest" ] && cp "$manifest" "$OUT/"
 fi
 
 if [ "${EVAL:-0}" = 1 ]; then
-  ckpt=$(newest_ckpt go2_mbc_stage2)
+  ckpt=$(newest_ckpt "${EXP2:-$EXP1}")  # the method's deployable stage
   if [ -n "$ckpt" ]; then
     for protocol in perception-failure tough; do
       python -m mbc_rl.eval --protocol "$protocol" --checkpoint "$ckpt" --device "$DEV" --out "$RES" ${EVAL_ARGS:-} \
         > "$RES/eval_$protocol.log" 2>&1
     done
   else
-    echo "EVAL=1: no stage-2 checkpoint under $LOG/go2_mbc_stage2" | tee "$RES/eval.log"
+    echo "EVAL=1: no checkpoint under $LOG/${EXP2:-$EXP1}" | tee "$RES/eval.log"
   fi
 fi
 if [ "${PLAY:-0}" = 1 ]; then  # how the new weights walk, and how high they lift their feet (DESIGN.md, "Foot lift")

@@ -1,8 +1,10 @@
 """Turn a training checkpoint into the weights we ship: no optimizer states, tensors in float16.
 
     python scripts/ship_policy.py CKPT --stage 1 --card "NVIDIA H100 80GB HBM3" --num-envs 4096
+    python scripts/ship_policy.py CKPT --method baseline --stage 1 --card ...    # a comparison method's run
 
-Writes resources/policies/go2_mbc/stage<k>.pt and updates manifest.json beside it. The file keeps the
+Writes resources/policies/go2_mbc/stage<k>.pt (another --method: its shipped file, mbc_rl/methods.py) and updates
+manifest.json beside it; --print-dest prints that path and writes nothing. The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
 read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
 """
@@ -18,8 +20,17 @@ from pathlib import Path
 import torch
 
 from mbc_rl.checkpoint import atomic_save
+from mbc_rl.methods import METHODS, get_method
 
-DEST = Path("resources/policies/go2_mbc")
+
+def destination(method_name: str, stage: int) -> Path:
+    """Where a stage's weights ship: the method's shipped file for its last stage, stage<k>.pt beside it otherwise."""
+    method = get_method(method_name)
+    if stage not in method.stages:
+        raise SystemExit(f"ship_policy: --method {method_name} trains stage {' or '.join(map(str, method.stages))}, "
+                         f"not {stage}")
+    shipped = method.shipped_checkpoint()
+    return shipped if stage == method.stages[-1] else shipped.with_name(f"stage{stage}.pt")
 
 
 def strip(obj):
@@ -33,18 +44,25 @@ def strip(obj):
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("checkpoint")
+    p.add_argument("checkpoint", nargs="?")
+    p.add_argument("--method", default="mbc", choices=list(METHODS), help="whose run it is (default mbc)")
     p.add_argument("--stage", type=int, choices=(1, 2), required=True)
-    p.add_argument("--card", required=True)
+    p.add_argument("--print-dest", action="store_true", help="print where the weights would ship, and stop")
+    p.add_argument("--card")
     p.add_argument("--num-envs", type=int, default=4096)
     p.add_argument("--steps-per-env", type=int, default=21)
     p.add_argument("--git-commit", help="the commit the run trained at (default: HEAD)")
     args = p.parse_args()
+    out = destination(args.method, args.stage)
+    if args.print_dest:
+        print(out)
+        return
+    if args.checkpoint is None or args.card is None:
+        p.error("give the checkpoint and --card (the card it trained on)")
     state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
-    DEST.mkdir(parents=True, exist_ok=True)
-    out = DEST / f"stage{args.stage}.pt"
+    out.parent.mkdir(parents=True, exist_ok=True)
     atomic_save(strip(state), out)
-    manifest_path = DEST / "manifest.json"
+    manifest_path = out.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     commit = args.git_commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                                                text=True).stdout.strip()
@@ -52,8 +70,11 @@ def main() -> None:
         "file": out.name, "format": state.get("format"), "iterations": int(state["iter"]),
         "env_steps": int(state["iter"]) * args.num_envs * args.steps_per_env, "num_envs": args.num_envs,
         "date": datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
-        "tau": float(state.get("tau", state.get("vae_tau"))), "size_bytes": out.stat().st_size,
+        "size_bytes": out.stat().st_size,
     }
+    tau = state.get("tau", state.get("vae_tau"))  # MBC's gate threshold; a single-policy method has none
+    if tau is not None:
+        manifest[f"stage{args.stage}"]["tau"] = float(tau)
     manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
     print(json.dumps(manifest[f"stage{args.stage}"]))
 

@@ -48,8 +48,8 @@ def test_ab_needs_a_third_run_before_a_fourth(tmp_path):
     assert not (tmp_path / "runs").exists()
     own = ab(tmp_path, DEVICE="cpu", AB_A="seed=1", AB_B="seed=2", VARS_A="NUM_ENVS=8")  # trains nothing (S1 = S2 = 0)
     assert own.returncode == 0, own.stderr
-    assert "[a] device_train.sh: S1=0 S2=0 NUM_ENVS=8 " in own.stdout
-    assert "[b] device_train.sh: S1=0 S2=0 NUM_ENVS=4096 " in own.stdout
+    assert "[a] device_train.sh: METHOD=mbc S1=0 S2=0 NUM_ENVS=8 " in own.stdout
+    assert "[b] device_train.sh: METHOD=mbc S1=0 S2=0 NUM_ENVS=4096 " in own.stdout
 
 
 @pytest.mark.parametrize("runs", [2, 4])
@@ -61,7 +61,7 @@ def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_
     assert result.returncode == 0, result.stderr
     for k, v in enumerate(names):
         train_set = "runner.save_interval=5 algorithm.entropy_coef=0.005" if v == "c" else "runner.save_interval=5"
-        assert f"[{v}] device_train.sh: S1=0 S2=0 NUM_ENVS=4096 ENV_SET='seed={k}' TRAIN_SET='{train_set}'" in result.stdout
+        assert f"[{v}] device_train.sh: METHOD=mbc S1=0 S2=0 NUM_ENVS=4096 ENV_SET='seed={k}' TRAIN_SET='{train_set}'" in result.stdout
     files = sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*") if p.is_file())
     expected = {2: ["a/manifest.json", "a/results.tgz", "b/manifest.json", "b/results.tgz"],
                 4: [f"{v}/results.tgz" for v in names]}[runs]
@@ -85,3 +85,14 @@ def test_train_takes_one_stage2_start(tmp_path):
                                  "STAGE1_CKPT": "a.pt", "INIT_WEIGHTS2": "b.pt", "S2": "60"})
     assert result.returncode == 2 and "set one" in result.stderr
     assert not (tmp_path / "runs" / "go2_mbc_stage2").exists()  # nothing trained
+
+
+@pytest.mark.parametrize("method, stages, error", [("nope", {"S1": "60"}, "METHOD=nope is not a method"),
+                                                    ("mbc_no_reg", {"S1": "60"}, "has no stage 1"),
+                                                    ("baseline", {"S2": "60"}, "has no stage 2")])
+def test_train_names_a_method_and_its_stages(tmp_path, method, stages, error):
+    result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=120,
+                            env={**os.environ, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
+                                 "METHOD": method, **stages})
+    assert result.returncode == 2 and error in result.stderr
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())  # nothing trained
