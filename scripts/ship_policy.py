@@ -20,16 +20,16 @@ from pathlib import Path
 import torch
 
 from mbc_rl.checkpoint import atomic_save
-from mbc_rl.methods import METHODS, get_method
+from mbc_rl.methods import METHODS, POLICIES_DIR, get_method
 
 
-def destination(method_name: str, stage: int) -> Path:
+def destination(method_name: str, stage: int, root: Path = POLICIES_DIR) -> Path:
     """Where a stage's weights ship: the method's shipped file for its last stage, stage<k>.pt beside it otherwise."""
     method = get_method(method_name)
     if stage not in method.stages:
         raise SystemExit(f"ship_policy: --method {method_name} trains stage {' or '.join(map(str, method.stages))}, "
                          f"not {stage}")
-    shipped = method.shipped_checkpoint()
+    shipped = method.shipped_checkpoint(root)
     return shipped if stage == method.stages[-1] else shipped.with_name(f"stage{stage}.pt")
 
 
@@ -42,18 +42,19 @@ def strip(obj):
     return obj
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser()
     p.add_argument("checkpoint", nargs="?")
     p.add_argument("--method", default="mbc", choices=list(METHODS), help="whose run it is (default mbc)")
     p.add_argument("--stage", type=int, choices=(1, 2), required=True)
     p.add_argument("--print-dest", action="store_true", help="print where the weights would ship, and stop")
+    p.add_argument("--root", type=Path, default=POLICIES_DIR, help="the policies folder (default resources/policies)")
     p.add_argument("--card")
     p.add_argument("--num-envs", type=int, default=4096)
     p.add_argument("--steps-per-env", type=int, default=21)
     p.add_argument("--git-commit", help="the commit the run trained at (default: HEAD)")
-    args = p.parse_args()
-    out = destination(args.method, args.stage)
+    args = p.parse_args(argv)
+    out = destination(args.method, args.stage, args.root)
     if args.print_dest:
         print(out)
         return

@@ -1,0 +1,41 @@
+"""scripts/ship_policy.py: each method's weights ship to its own file, weights only, in float16."""
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import ship_policy  # noqa: E402
+
+
+@pytest.mark.parametrize("method, stage, relative", [("mbc", 1, "go2_mbc/stage1.pt"), ("mbc", 2, "go2_mbc/stage2.pt"),
+                                                      ("mbc_no_reg", 2, "mbc_no_reg/stage2.pt"),
+                                                      ("baseline", 1, "baseline/policy.pt"),
+                                                      ("rma", 1, "rma/stage1.pt"), ("rma", 2, "rma/stage2.pt")])
+def test_each_method_ships_to_the_file_eval_reads(tmp_path, method, stage, relative):
+    from mbc_rl.methods import get_method
+
+    assert ship_policy.destination(method, stage, tmp_path) == tmp_path / relative
+    if stage == get_method(method).stages[-1]:  # the deployable stage is what `mbc_rl.eval --methods` looks for
+        assert ship_policy.destination(method, stage, tmp_path) == get_method(method).shipped_checkpoint(tmp_path)
+
+
+def test_a_stage_the_method_does_not_train_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match="mbc_no_reg trains stage 2, not 1"):
+        ship_policy.destination("mbc_no_reg", 1, tmp_path)
+
+
+def test_a_single_policy_checkpoint_ships_without_optimizer_or_tau(tmp_path):
+    ckpt = tmp_path / "model_40.pt"
+    torch.save({"actor_state_dict": {"w": torch.ones(2, 3)}, "optimizer_state_dict": {"lr": 1.0}, "iter": 40,
+                "format": "policy", "curriculum_levels": torch.zeros(4)}, ckpt)
+    ship_policy.main([str(ckpt), "--method", "baseline", "--stage", "1", "--card", "cpu", "--num-envs", "8",
+                      "--git-commit", "abc", "--root", str(tmp_path / "policies")])
+    out = tmp_path / "policies" / "baseline" / "policy.pt"
+    state = torch.load(out, weights_only=False)
+    assert set(state) == {"actor_state_dict", "iter", "format"} and state["actor_state_dict"]["w"].dtype == torch.float16
+    entry = json.loads((out.parent / "manifest.json").read_text())["stage1"]
+    assert entry["iterations"] == 40 and entry["env_steps"] == 40 * 8 * 21 and "tau" not in entry
