@@ -113,7 +113,8 @@ card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo c
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
 if [ "${SHIP:-1}" = 1 ]; then  # SHIP=0 (device_ab.sh with 3-4 runs): the checkpoint alone, shipped here later
   trained | while read -r stage ckpt; do  # package only what this call trained
-    python scripts/ship_policy.py "$ckpt" --method "$METHOD" --stage "$stage" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
+    deploy=(); [ "$METHOD" = mbc ] || deploy=(--deploy-only)  # a comparison method's file: no critics (tree < 12 MB)
+    python scripts/ship_policy.py "$ckpt" --method "$METHOD" --stage "$stage" "${deploy[@]}" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
       && cp "$(python scripts/ship_policy.py --method "$METHOD" --stage "$stage" --print-dest)" "$OUT/"
   done
   manifest=$(dirname "$(python scripts/ship_policy.py --method "$METHOD" --stage "$([ -n "$EXP2" ] && echo 2 || echo 1)" --print-dest)")/manifest.json

@@ -17,6 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator  # noqa: E402
 
+from mbc_rl.png import write_palette_png  # noqa: E402
+
 LEARNING_RATE = "Loss/learning_rate"  # rsl-rl's tag
 LR_FLOOR = 1e-5  # the KL-adaptive rate's lower bound (mbc_rl/algorithms/ppo_base.py LR_MIN; a test keeps them equal)
 
@@ -54,7 +56,7 @@ def plot_levels(runs: list[str], labels: list[str], out: str) -> None:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out, dpi=80)
+    write_palette_png(fig, out)
 
 
 def adaptive_rate(run: str) -> bool:
@@ -124,7 +126,7 @@ def main() -> None:
         axes.flat[0].plot([], [], color=f"C{i}", label=label)
     axes.flat[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(args.out, dpi=80)
+    write_palette_png(fig, args.out)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@
     python scripts/ship_policy.py CKPT --method baseline --stage 1 --card ...    # a comparison method's run
 
 Writes resources/policies/go2_mbc/stage<k>.pt (another --method: its shipped file, mbc_rl/methods.py) and updates
-manifest.json beside it; --print-dest prints that path and writes nothing. The file keeps the
+manifest.json beside it; --print-dest prints that path and writes nothing. --deploy-only also drops the critics: the
+file plays, evaluates and exports, but does not go on training (scripts/device_train.sh ships a comparison method so,
+which keeps the tree under its 12 MB; its run's full checkpoint trains on). The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
 read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
 """
@@ -33,10 +35,13 @@ def destination(method_name: str, stage: int, root: Path = POLICIES_DIR) -> Path
     return shipped if stage == method.stages[-1] else shipped.with_name(f"stage{stage}.pt")
 
 
-def strip(obj):
-    """Drop optimizer states and the terrain levels (training state, not policy); float tensors to float16."""
+def strip(obj, deploy_only: bool = False):
+    """Drop optimizer states and the terrain levels (training state, not policy), with `deploy_only` the critics too;
+    float tensors to float16."""
+    def kept(key) -> bool:
+        return "optimizer" not in str(key) and key != "curriculum_levels" and not (deploy_only and key == "critic_state_dict")
     if isinstance(obj, dict):
-        return {k: strip(v) for k, v in obj.items() if "optimizer" not in str(k) and k != "curriculum_levels"}
+        return {k: strip(v, deploy_only) for k, v in obj.items() if kept(k)}
     if isinstance(obj, torch.Tensor) and obj.is_floating_point():
         return obj.detach().to("cpu", torch.float16)
     return obj
@@ -48,6 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--method", default="mbc", choices=list(METHODS), help="whose run it is (default mbc)")
     p.add_argument("--stage", type=int, choices=(1, 2), required=True)
     p.add_argument("--print-dest", action="store_true", help="print where the weights would ship, and stop")
+    p.add_argument("--deploy-only", action="store_true", help="drop the critics too (plays, evaluates, exports)")
     p.add_argument("--root", type=Path, default=POLICIES_DIR, help="the policies folder (default resources/policies)")
     p.add_argument("--card")
     p.add_argument("--num-envs", type=int, default=4096)
@@ -62,7 +68,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error("give the checkpoint and --card (the card it trained on)")
     state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_save(strip(state), out)
+    atomic_save(strip(state, args.deploy_only), out)
     manifest_path = out.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     commit = args.git_commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -71,7 +77,7 @@ def main(argv: list[str] | None = None) -> None:
         "file": out.name, "format": state.get("format"), "iterations": int(state["iter"]),
         "env_steps": int(state["iter"]) * args.num_envs * args.steps_per_env, "num_envs": args.num_envs,
         "date": datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
-        "size_bytes": out.stat().st_size,
+        "size_bytes": out.stat().st_size, "deploy_only": args.deploy_only,
     }
     tau = state.get("tau", state.get("vae_tau"))  # MBC's gate threshold; a single-policy method has none
     if tau is not None:

@@ -39,3 +39,19 @@ def test_a_single_policy_checkpoint_ships_without_optimizer_or_tau(tmp_path):
     assert set(state) == {"actor_state_dict", "iter", "format"} and state["actor_state_dict"]["w"].dtype == torch.float16
     entry = json.loads((out.parent / "manifest.json").read_text())["stage1"]
     assert entry["iterations"] == 40 and entry["env_steps"] == 40 * 8 * 21 and "tau" not in entry
+
+
+def test_deploy_only_drops_the_critics_and_still_plays(tmp_path):
+    from mbc_rl.controller import load_controller  # the loader play, eval and export share
+
+    shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"
+    ckpt = tmp_path / "model.pt"
+    torch.save(torch.load(shipped, weights_only=False), ckpt)
+    ship_policy.main([str(ckpt), "--method", "mbc_no_reg", "--stage", "2", "--card", "cpu", "--deploy-only",
+                      "--root", str(tmp_path / "policies")])
+    out = tmp_path / "policies" / "mbc_no_reg" / "stage2.pt"
+    state = torch.load(out, weights_only=False)
+    assert "critic_state_dict" not in state["blind"] and "critic_state_dict" not in state["percep"]
+    assert out.stat().st_size < 0.7 * shipped.stat().st_size
+    assert json.loads((out.parent / "manifest.json").read_text())["stage2"]["deploy_only"] is True
+    assert load_controller(str(out), device="cpu") is not None

@@ -77,3 +77,17 @@ def test_train_py_init_weights_bad_input_is_a_clear_error(extra, message, capsys
     with pytest.raises(SystemExit) as exit_info:
         train.main(["--task", "go2_mbc", "--device", "cpu", "--log-dir", str(tmp_path), *extra])
     assert message in str(exit_info.value) + capsys.readouterr().err
+
+
+def test_every_shipped_comparison_method_loads_and_matches_its_manifest():
+    from mbc_rl.controller import load_controller
+    from mbc_rl.methods import METHODS
+
+    shipped = {name: m.shipped_checkpoint() for name, m in METHODS.items() if m.shipped_checkpoint().is_file()}
+    assert "mbc" in shipped and "mbc_no_reg" in shipped  # what resources/policies holds today
+    for name, path in shipped.items():
+        entry = json.loads((path.parent / "manifest.json").read_text())[f"stage{METHODS[name].stages[-1]}"]
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        assert path.stat().st_size == entry["size_bytes"] and state["iter"] == entry["iterations"], name
+        assert state["train_cfg"].get("method", "mbc") == name, name  # each file is its own method's run
+        assert load_controller(path, device="cpu") is not None
