@@ -11,6 +11,9 @@
 #     AB_B="terrain.max_init_level=5" TRAIN_B="ppo.action_penalty_coef=0.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
 #   AB_A="" AB_B="perception_failure.mode=random" VARS_A="S1=480 INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt" \
 #     VARS_B="S2=480 STAGE1_CKPT=resources/policies/go2_mbc/stage1.pt" bash scripts/device_ab.sh   # one run per stage
+#   AB_A="perception_failure.mode=random" AB_B="perception_failure.mode=random" AB_C="perception_failure.mode=none" \
+#     VARS_A="S2=500 STAGE1_CKPT=$I" VARS_B="METHOD=mbc_no_reg S2=500 STAGE1_CKPT=$I" VARS_C="METHOD=baseline S1=500" \
+#     bash scripts/device_ab.sh                                       # MBC, an ablation and a rival side by side
 set -u
 : "${AB_A?set AB_A and AB_B (AB_C, AB_D optional): the env overrides of each run}" "${AB_B?set AB_B}"
 runs=(a b); [ -n "${AB_C:-}" ] && runs+=(c); [ -n "${AB_D:-}" ] && runs+=(d)
