@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
+# the scripts call `python`, as on the device: this interpreter (a CI shell has no venv on its PATH)
+SCRIPT_ENV = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"}
 
 
 @pytest.mark.parametrize("script", ["scripts/device_train.sh", "scripts/device_ab.sh"])
@@ -19,7 +22,7 @@ def test_script_parses(script):
 
 def ab(tmp_path, **env) -> subprocess.CompletedProcess:
     return subprocess.run(["bash", "scripts/device_ab.sh"], cwd=REPO, capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"), **env})
+                          env={**SCRIPT_ENV, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"), **env})
 
 
 def test_ab_needs_both_settings(tmp_path):
@@ -81,7 +84,7 @@ def test_ab_of_two_shipped_stage2_runs_returns_their_weights_not_their_resumable
 
 def test_train_takes_one_stage2_start(tmp_path):
     result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=60,
-                            env={**os.environ, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
+                            env={**SCRIPT_ENV, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
                                  "STAGE1_CKPT": "a.pt", "INIT_WEIGHTS2": "b.pt", "S2": "60"})
     assert result.returncode == 2 and "set one" in result.stderr
     assert not (tmp_path / "runs" / "go2_mbc_stage2").exists()  # nothing trained
@@ -92,7 +95,7 @@ def test_train_takes_one_stage2_start(tmp_path):
                                                     ("baseline", {"S2": "60"}, "has no stage 2")])
 def test_train_names_a_method_and_its_stages(tmp_path, method, stages, error):
     result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=120,
-                            env={**os.environ, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
+                            env={**SCRIPT_ENV, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
                                  "METHOD": method, **stages})
     assert result.returncode == 2 and error in result.stderr
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())  # nothing trained
