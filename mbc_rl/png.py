@@ -17,4 +17,5 @@ def write_palette_png(source, dest: Path) -> None:
         buffer.seek(0)
         source = buffer
     with Image.open(source) as image:
-        image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(dest, format="PNG", optimize=True)
+        palette = image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    palette.save(dest, format="PNG", optimize=True)

@@ -39,7 +39,8 @@ def strip(obj, deploy_only: bool = False):
     """Drop optimizer states and the terrain levels (training state, not policy), with `deploy_only` the critics too;
     float tensors to float16."""
     def kept(key) -> bool:
-        return "optimizer" not in str(key) and key != "curriculum_levels" and not (deploy_only and key == "critic_state_dict")
+        training_state = "optimizer" in str(key) or key == "curriculum_levels"
+        return not training_state and not (deploy_only and key == "critic_state_dict")
     if isinstance(obj, dict):
         return {k: strip(v, deploy_only) for k, v in obj.items() if kept(k)}
     if isinstance(obj, torch.Tensor) and obj.is_floating_point():

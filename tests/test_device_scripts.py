@@ -64,7 +64,8 @@ def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_
     assert result.returncode == 0, result.stderr
     for k, v in enumerate(names):
         train_set = "runner.save_interval=5 algorithm.entropy_coef=0.005" if v == "c" else "runner.save_interval=5"
-        assert f"[{v}] device_train.sh: METHOD=mbc S1=0 S2=0 NUM_ENVS=4096 ENV_SET='seed={k}' TRAIN_SET='{train_set}'" in result.stdout
+        settings = f"METHOD=mbc S1=0 S2=0 NUM_ENVS=4096 ENV_SET='seed={k}' TRAIN_SET='{train_set}'"
+        assert f"[{v}] device_train.sh: {settings}" in result.stdout
     files = sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*") if p.is_file())
     expected = {2: ["a/manifest.json", "a/results.tgz", "b/manifest.json", "b/results.tgz"],
                 4: [f"{v}/results.tgz" for v in names]}[runs]

@@ -36,7 +36,8 @@ def test_a_single_policy_checkpoint_ships_without_optimizer_or_tau(tmp_path):
                       "--git-commit", "abc", "--root", str(tmp_path / "policies")])
     out = tmp_path / "policies" / "baseline" / "policy.pt"
     state = torch.load(out, weights_only=False)
-    assert set(state) == {"actor_state_dict", "iter", "format"} and state["actor_state_dict"]["w"].dtype == torch.float16
+    assert set(state) == {"actor_state_dict", "iter", "format"}
+    assert state["actor_state_dict"]["w"].dtype == torch.float16
     entry = json.loads((out.parent / "manifest.json").read_text())["stage1"]
     assert entry["iterations"] == 40 and entry["env_steps"] == 40 * 8 * 21 and "tau" not in entry
 
