@@ -28,7 +28,10 @@ class HeightmapActorCfg:
     class_name: str = "mbc_rl.modules.heightmap_actor:HeightmapActor"
     hidden_dims: list[int] = field(default_factory=lambda: [512, 256, 128])  # MBC "Network Architecture": Actor
     activation: str = "elu"  # (ours) as MBC's actors
-    init_std: float = 1.0  # (ours) rsl-rl's default, as MBC's stage-1 actor
+    # (ours) from scratch, 1.0 (rsl-rl's default) made the noise's action-rate penalty outweigh the tracking, so the
+    # clipped reward paid 0 and the std grew 1.0 -> 5.3 (docs/experiments/2026-12-23_rival_exploration_noise.md)
+    init_std: float = 0.5
+    max_std: float = 0.5  # (ours) noise cap = init_std, as the perceptive agent's; MBC's blind std ends at 0.23
     obs_normalization: bool = False  # (ours) the env already scales every observation
 
 
@@ -60,6 +63,8 @@ class RmaPolicyCfg(PolicyCfg):
     """RMA: ROA's actor with the map in o_t (mbc_rl/modules/rma_actor.py); sizes from Kumar et al. 2021."""
 
     class_name: str = "mbc_rl.modules.rma_actor:RmaActor"
+    init_std: float = HeightmapActorCfg.init_std  # (ours) as every rival's, from scratch: HeightmapActorCfg
+    max_std: float = HeightmapActorCfg.max_std
     hidden_dims: list[int] = field(default_factory=lambda: [128, 128, 128])  # Kumar et al.: base policy 3 x 128
     priv_encoder_dims: list[int] = field(default_factory=lambda: [256, 128])  # Kumar et al.: env-factor encoder
     latent_dim: int = 8  # Kumar et al.: extrinsics z, 8 dimensions
@@ -71,10 +76,15 @@ class RmaPolicyCfg(PolicyCfg):
 
 
 def actor_dict(actor) -> dict:
-    """A single-policy actor config as rsl-rl's dict: its fields, with init_std as the Gaussian's; the history
-    length goes to the env, not the actor; a CNN's layout nests as `long_encoder_cfg`."""
+    """A single-policy actor config as rsl-rl's dict: its fields, with init_std and max_std as the Gaussian's; the
+    history length goes to the env, not the actor; a CNN's layout nests as `long_encoder_cfg`."""
     out = dataclasses.asdict(actor)
-    out["distribution_cfg"] = {"class_name": "GaussianDistribution", "init_std": out.pop("init_std")}
+    init_std, max_std = out.pop("init_std"), out.pop("max_std")
+    if not 0.0 < init_std <= max_std:
+        raise ValueError(f"actor.init_std ({init_std}) must be in (0, actor.max_std = {max_std}] "
+                         f"(fix: --train-set actor.max_std={init_std}, or a smaller init_std)")
+    out["distribution_cfg"] = {"class_name": "GaussianDistribution", "init_std": init_std,
+                               "std_range": [0.0, max_std]}  # rsl-rl clamps the std into this range
     out.pop("history_length", None)
     conv = {k: out.pop(k) for k in ("frame_embed_dim", "conv_channels", "conv_kernels", "conv_strides") if k in out}
     if conv:

@@ -18,7 +18,7 @@ import train
 from configs.methods import BUDGET
 from mbc_rl import checkpoint as ckpt
 from mbc_rl import export
-from mbc_rl.controller import MbcController, PolicyController, load_controller
+from mbc_rl.controller import MbcController, PolicyController, _agent_obs, load_controller
 from mbc_rl.methods import METHODS, get_method
 from mbc_rl.rollout import make_protocol_env, play_terrain, rollout
 
@@ -102,6 +102,23 @@ def test_mliths_gru_state_is_fed_back(runs):
     first = controller.act(obs).actions
     assert controller.last_state.abs().sum() > 0
     assert not torch.equal(controller.act(obs).actions, first)  # same observation, another hidden state
+
+
+@pytest.mark.parametrize("method", [m for m in METHODS if get_method(m).family != "mbc"])
+def test_a_rivals_exploration_noise_is_capped_at_its_initial_std(runs, method):
+    """From scratch the Baseline's std grew 1.0 -> 5.3 on the GPU while its clipped reward paid 0: capped at 0.5."""
+    state = ckpt.load_checkpoint(runs[method, 1])
+    obs = _agent_obs(state["obs_shapes"], state["num_actions"], torch.device("cpu"))
+    actor = ckpt.build_actor(state["train_cfg"], obs, state["num_actions"], "cpu")
+    assert actor.distribution.std_range[1] == 0.5
+    with torch.no_grad():
+        actor.distribution.std_param.fill_(5.0)  # where the uncapped parameter drifted
+        actor(obs, stochastic_output=True)
+    torch.testing.assert_close(actor.distribution.std, torch.full_like(actor.distribution.std, 0.5))
+    cfg = get_method(method).train_cfg("go2_mbc", 1)
+    cfg.actor.init_std = 0.8  # above the cap: a clear error, not a silently clamped start
+    with pytest.raises(ValueError, match="actor.max_std"):
+        cfg.to_rsl_rl_dict()
 
 
 def test_every_method_trains_mbcs_budget():
