@@ -6,7 +6,8 @@
 Writes resources/policies/go2_mbc/stage<k>.pt (another --method: its shipped file, mbc_rl/methods.py) and updates
 manifest.json beside it; --print-dest prints that path and writes nothing. --deploy-only also drops the critics: the
 file plays, evaluates and exports, but does not go on training (scripts/device_train.sh ships a comparison method so,
-which keeps the tree under its 12 MB; its run's full checkpoint trains on). The file keeps the
+which keeps the tree under its 12 MB; its run's full checkpoint trains on); a deploy-only stage-2 file whose VAE is its
+shipped stage-1 file's names that file instead of copying it (`vae_from`). The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
 read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
 """
@@ -48,6 +49,19 @@ def strip(obj, deploy_only: bool = False):
     return obj
 
 
+def share_vae(shipped: dict) -> dict:
+    """A deploy-only stage-2 file whose VAE is its stage-1 file's (trained in stage 1, frozen in stage 2) names that
+    file (`vae_from`) instead of copying it, when the stage-1 file is a repo-relative path that exists: 0.6 MB less."""
+    source = (shipped.get("stage1") or {}).get("checkpoint")
+    if "vae_state_dict" not in shipped or not source or Path(source).is_absolute() or not Path(source).is_file():
+        return shipped
+    theirs = torch.load(source, map_location="cpu", weights_only=False).get("vae_state_dict") or {}
+    mine = shipped["vae_state_dict"]
+    if theirs.keys() != mine.keys() or not all(torch.equal(mine[k], theirs[k].to(mine[k].dtype)) for k in mine):
+        return shipped
+    return {**{k: v for k, v in shipped.items() if k != "vae_state_dict"}, "vae_from": source}
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser()
     p.add_argument("checkpoint", nargs="?")
@@ -69,7 +83,8 @@ def main(argv: list[str] | None = None) -> None:
         p.error("give the checkpoint and --card (the card it trained on)")
     state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_save(strip(state, args.deploy_only), out)
+    shipped = strip(state, args.deploy_only)
+    atomic_save(share_vae(shipped) if args.deploy_only else shipped, out)
     manifest_path = out.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     commit = args.git_commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,

@@ -56,3 +56,34 @@ def test_deploy_only_drops_the_critics_and_still_plays(tmp_path):
     assert out.stat().st_size < 0.7 * shipped.stat().st_size
     assert json.loads((out.parent / "manifest.json").read_text())["stage2"]["deploy_only"] is True
     assert load_controller(str(out), device="cpu") is not None
+
+
+def test_a_deploy_only_stage2_file_names_its_stage1_files_vae_instead_of_copying_it(tmp_path, monkeypatch):
+    from mbc_rl.controller import load_controller
+
+    repo = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(repo)  # the stage-1 path inside the file is repo-relative, as training wrote it
+    shipped = torch.load(repo / "resources/policies/go2_mbc/stage2.pt", weights_only=False)
+    assert shipped["stage1"]["checkpoint"] == "resources/policies/go2_mbc/stage1.pt"
+    ckpt = tmp_path / "model.pt"
+    torch.save(shipped, ckpt)
+    ship_policy.main([str(ckpt), "--method", "mbc_no_vae", "--stage", "2", "--card", "cpu", "--deploy-only",
+                      "--root", str(tmp_path / "policies")])
+    out = tmp_path / "policies" / "mbc_no_vae" / "stage2.pt"
+    state = torch.load(out, weights_only=False)
+    assert "vae_state_dict" not in state and state["vae_from"] == "resources/policies/go2_mbc/stage1.pt"
+    monkeypatch.chdir(tmp_path)  # found from the repo root wherever we run
+    vae = load_controller(str(out), device="cpu").vae.state_dict()
+    assert all(torch.equal(vae[k], shipped["vae_state_dict"][k].float()) for k in vae)
+
+    shipped["vae_state_dict"] = {k: v + 1 for k, v in shipped["vae_state_dict"].items()}  # not stage 1's VAE: kept
+    torch.save(shipped, ckpt)
+    monkeypatch.chdir(repo)
+    ship_policy.main([str(ckpt), "--method", "mbc_no_vae", "--stage", "2", "--card", "cpu", "--deploy-only",
+                      "--root", str(tmp_path / "policies")])
+    assert "vae_state_dict" in torch.load(out, weights_only=False)
+
+    state["vae_from"] = "resources/policies/nowhere/stage1.pt"
+    torch.save({k: v for k, v in state.items()}, tmp_path / "orphan.pt")
+    with pytest.raises(FileNotFoundError, match="git checkout -- resources/policies/nowhere/stage1.pt"):
+        load_controller(str(tmp_path / "orphan.pt"), device="cpu")
