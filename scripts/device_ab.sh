@@ -7,6 +7,8 @@
 # $OUT/<run>: 4 each for two runs, the 8 a device call brings back (stage 2: weights, manifest, results.tgz; the
 # resumable checkpoint, 2 parts, stays on the device); with three or four, only the resumable checkpoint
 # and results.tgz (SHIP=0: scripts/ship_policy.py makes stage<k>.pt from the checkpoint here).
+# A run's LOG_DIR is $LOG_DIR/<letter> (a, b, ...): a later call that resumes it (RESUME=1, RESUME2=1 in its VARS_<V>)
+# must give it the same letter, or it finds no run to resume.
 #   INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt S1=480 AB_A="terrain.max_init_level=5" \
 #     AB_B="terrain.max_init_level=5" TRAIN_B="ppo.action_penalty_coef=0.0" GIT_COMMIT=<hash> bash scripts/device_ab.sh
 #   AB_A="" AB_B="perception_failure.mode=random" VARS_A="S1=480 INIT_WEIGHTS=resources/policies/go2_mbc/stage1.pt" \
