@@ -66,3 +66,28 @@ def test_best_names_the_run_with_the_highest_last_tenth(tmp_path):
     missing = subprocess.run([sys.executable, "scripts/plot_runs.py", "--best", "/no/such/tag", *runs], cwd=REPO,
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode != 0 and "no run logged /no/such/tag" in missing.stderr
+
+
+def test_saved_curves_stand_in_for_the_run_they_came_from(tmp_path):
+    writer = SummaryWriter(log_dir=str(tmp_path / "run"))
+    for step in range(20):
+        writer.add_scalar("Train/mean_reward", 0.123456789 * step, step)
+        writer.add_scalar("/Curriculum/level_gap", step / 19, step)
+        writer.add_scalar("Loss/unplotted", 1.0, step)
+    writer.close()
+    saved = tmp_path / "run.curves.json"
+    plot = [sys.executable, "scripts/plot_runs.py"]
+    result = subprocess.run([*plot, str(tmp_path / "run"), "--save-curves", str(saved)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    curves = json.loads(saved.read_text())
+    assert set(curves) == {"Train/mean_reward", "/Curriculum/level_gap"}  # the panels and levels only
+    assert curves["Train/mean_reward"][19] == [19, 2.3457]  # 5 significant digits
+    summary = subprocess.run([*plot, "--summary", str(saved)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert json.loads(summary.stdout)[str(saved)]["Train/mean_reward"]["last"] == [19, 2.3457]
+    drawn = subprocess.run([*plot, str(saved), str(tmp_path / "run"), "--out", str(tmp_path / "f.png")], cwd=REPO,
+                           capture_output=True, text=True, timeout=120)
+    assert drawn.returncode == 0 and (tmp_path / "f.png").stat().st_size > 0, drawn.stderr[-2000:]
+    bad = subprocess.run([*plot, str(tmp_path / "run"), "--save-curves", str(tmp_path / "x.json")], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "must end in .curves.json" in bad.stderr
