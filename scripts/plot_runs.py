@@ -1,9 +1,9 @@
 """Training curves from TensorBoard event files: `python scripts/plot_runs.py RUN_DIR [RUN_DIR ...] --out PNG`;
 `--levels`: one panel per run with the mean curriculum level of each terrain type (/Curriculum/level_<type>);
-`--save-curves FILE ...`: each run's plotted curves as a small JSON that a later call takes in place of the run
-(`--save-curves` files end in .curves.json); `--summary`: JSON of each run's panel tags, per-type levels and reward terms (first and last value, and the mean
-of the last tenth of the run), and the share of iterations whose PPO rate sat at the KL-adaptive floor, to read a
-run's progress without the plots."""
+`--save-curves FILE ...`: each run's plotted curves as a small JSON (FILE ends in .curves.json) that a later call
+takes in place of the run; `--summary`: JSON of each run's panel tags, per-type levels and reward terms (first and
+last value, and the mean of the last tenth of the run), and the share of iterations whose PPO rate sat at the
+KL-adaptive floor, to read a run's progress without the plots."""
 
 from __future__ import annotations
 
