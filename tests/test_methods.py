@@ -18,7 +18,7 @@ import train
 from configs.methods import BUDGET
 from mbc_rl import checkpoint as ckpt
 from mbc_rl import export
-from mbc_rl.controller import MbcController, PolicyController, _agent_obs, load_controller
+from mbc_rl.controller import MbcController, PolicyController, load_controller
 from mbc_rl.methods import METHODS, get_method
 from mbc_rl.rollout import make_protocol_env, play_terrain, rollout
 
@@ -108,7 +108,7 @@ def test_mliths_gru_state_is_fed_back(runs):
 def test_a_rivals_exploration_noise_is_capped_at_its_initial_std(runs, method):
     """From scratch the Baseline's std grew 1.0 -> 5.3 on the GPU while its clipped reward paid 0: capped at 0.5."""
     state = ckpt.load_checkpoint(runs[method, 1])
-    obs = _agent_obs(state["obs_shapes"], state["num_actions"], torch.device("cpu"))
+    obs = ckpt.zero_obs(state["obs_shapes"], "cpu")  # as load_policy_controller builds a rival's actor
     actor = ckpt.build_actor(state["train_cfg"], obs, state["num_actions"], "cpu")
     assert actor.distribution.std_range[1] == 0.5
     with torch.no_grad():
