@@ -36,7 +36,9 @@ import torch
 
 from configs import terrain as layouts
 from configs.overrides import parse_set_args
+from configs.methods import BUDGET
 from mbc_rl import metrics
+from mbc_rl.checkpoint import load_checkpoint
 from mbc_rl.controller import Controller, add_controller_args, controller_from_args, load_controller
 from mbc_rl.methods import METHODS, get_method
 from mbc_rl.rollout import COMMAND_X, make_protocol_env, rollout
@@ -219,7 +221,8 @@ def run_methods(names: list[str], checkpoints: dict[str, Path | None], task: str
         print(f"[eval] {name}: {controller.source}", flush=True)
         result = run_perception_failure(setup, num_envs, steps)
         rows[name] = {"checkpoint": str(path), "paper_row": get_method(name).paper_row, "ours": result["ours"],
-                      "layouts": result["layouts"], "controller": controller.source}
+                      "layouts": result["layouts"], "controller": controller.source,
+                      "iterations": load_checkpoint(path)["iter"]}  # how far it trained: rows differ in budget
     return {"protocol": "perception-failure", "num_envs": num_envs, "steps": steps, "methods": rows,
             "paper": {k: dict(zip(COMPARISON_COLUMNS, v)) for k, v in PAPER_COMPARISON.items()}}
 
@@ -229,12 +232,13 @@ def methods_markdown(result: dict) -> str:
     where the method has no checkpoint, "-" for the paper where it has no row."""
     units = ("%", "%", "%", "m", "m")
     cell = lambda v, unit: "-" if v is None else (f"{v:.0f} %" if unit == "%" else f"{v:.2f}")  # noqa: E731
-    lines = ["| Method | paper row | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 7 + "|"]
+    lines = ["| Method | paper row | iterations | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 8 + "|"]
     for name, row in result["methods"].items():
         paper = PAPER_COMPARISON.get(row["paper_row"], (None,) * 5)
         ours = [row["ours"][c] for c in COMPARISON_COLUMNS] if row["checkpoint"] else [None] * 5
         cells = [f"{'not trained' if o is None else cell(o, u)} ({cell(p, u)})" for o, p, u in zip(ours, paper, units)]
-        lines.append(f"| `{name}` | {row['paper_row'] or '-'} | " + " | ".join(cells) + " |")
+        iterations = row.get("iterations", "?") if row["checkpoint"] else "-"  # "?": a JSON from before the column
+        lines.append(f"| `{name}` | {row['paper_row'] or '-'} | {iterations} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -267,7 +271,8 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
         "# The comparison methods under perception failure (the paper's comparison table)\n\n"
         f"Each cell: ours (the paper's). {result['num_envs']} robots per layout, {result['steps']} steps, "
         f"{args.device}, seed {args.seed}, {result['seconds']:.0f} s; the methods: docs/DESIGN.md, \"The comparison "
-        f"methods\".\n\n{table}\n\n    {command}\n")
+        f"methods\". iterations: the file's count (MBC and its ablations: stage 2's, each from the same stage-1 "
+        f"agent; a rival: its training's, of a {BUDGET}-iteration budget).\n\n{table}\n\n    {command}\n")
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
     return result

@@ -154,10 +154,12 @@ def test_the_methods_table_and_its_results_section(runs, tmp_path, one_thread):
     assert list(rows) == list(METHODS) and rows["mbc"]["checkpoint"].endswith("go2_mbc/stage2.pt")
     assert rows["rma"]["checkpoint"] is None and set(rows["baseline"]["layouts"]) == {"up", "down", "discrete"}
     md = (tmp_path / "methods_perception_failure.md").read_text()
-    assert "| `rma` | RMA | not trained (0 %) | not trained (100 %) | not trained (81 %) | not trained (8.20) |" in md
-    assert "| `mbc_kl_lr` | - | not trained (-) |" in md
+    assert "| `rma` | RMA | - | not trained (0 %) | not trained (100 %) | not trained (81 %) | not trained (8.20) |" in md
+    assert "| `mbc_no_vae` | - | - | not trained (-) |" in md
     baseline = next(line for line in md.splitlines() if line.startswith("| `baseline` | Baseline | "))
     assert "not trained" not in baseline and baseline.endswith(" (11.53) |")  # ours, then the paper's
+    trained = torch.load(runs["baseline", 1], weights_only=False)["iter"]
+    assert baseline.startswith(f"| `baseline` | Baseline | {trained} | ") and rows["baseline"]["iterations"] == trained
     with pytest.raises(SystemExit, match="--protocol perception-failure"):
         eval_main(["--protocol", "tough", "--methods", "all"])
     with pytest.raises(SystemExit, match="valid: mbc"):
