@@ -47,6 +47,6 @@ results: $(VENV)/.installed
 	$(PY) -m mbc_rl.eval --protocol perception-failure --methods all --device cpu --num-envs 32 --out $(RES)/methods
 	$(PY) scripts/write_results.py --methods-table $(RES)/methods/methods_perception_failure.md --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --blind-eval $(RES)/eval_blind --play $(RES)/play_stairs $(RES)/play_discrete \
 		$(RES)/play_stairs_blind $(RES)/play_discrete_blind --rises $(foreach rise,$(RISES),$(RES)/rise_$(rise)) $(RES)/play_stairs \
-		--curves docs/figures/stage1_training.png docs/figures/stage1_finetune.png docs/figures/stage1_sigma_levels.png docs/figures/stage2_training.png docs/figures/ablations.png --out docs/RESULTS.md
+		--curves docs/figures/stage1_training.png docs/figures/stage1_finetune.png docs/figures/stage1_sigma_levels.png docs/figures/stage2_training.png docs/figures/ablations.png docs/figures/ablations_s33.png --out docs/RESULTS.md
 
 .PHONY: install demo test bench results

@@ -51,8 +51,33 @@ def atomic_save(obj: dict, path: str | os.PathLike) -> Path:
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | None = None) -> dict:
-    """Load a checkpoint dict (it holds configs and optimizer states, hence weights_only=False)."""
-    return torch.load(path, map_location=map_location, weights_only=False)
+    """Load a checkpoint dict (it holds configs and optimizer states, hence weights_only=False); int8 weights (a
+    comparison row's shipped file, `quantize_int8`) come back as float32."""
+    return dequantize_int8(torch.load(path, map_location=map_location, weights_only=False))
+
+
+_INT8_KEYS = {"int8_rows", "scale"}  # one quantized matrix: int8 entries and a float16 scale per output row
+
+
+def quantize_int8(obj, min_numel: int = 1024):
+    """Every float matrix of at least `min_numel` entries (the Linear weights) as symmetric int8 with one scale per
+    output row: half a float16 file; the round-off is at most half a step, 1/254 of the row's largest weight."""
+    if isinstance(obj, dict):
+        return {k: quantize_int8(v, min_numel) for k, v in obj.items()}
+    if isinstance(obj, torch.Tensor) and obj.is_floating_point() and obj.dim() == 2 and obj.numel() >= min_numel:
+        w = obj.detach().float().cpu()
+        scale = (w.abs().amax(dim=1, keepdim=True) / 127.0).clamp_min(1e-12).to(torch.float16).float()
+        return {"int8_rows": torch.round(w / scale).clamp(-127, 127).to(torch.int8), "scale": scale.to(torch.float16)}
+    return obj
+
+
+def dequantize_int8(obj):
+    """The inverse of `quantize_int8` (float32 matrices); anything else is returned as it is."""
+    if isinstance(obj, dict):
+        if obj.keys() == _INT8_KEYS:
+            return obj["int8_rows"].float() * obj["scale"].float()
+        return {k: dequantize_int8(v) for k, v in obj.items()}
+    return obj
 
 
 def new_run_dir(log_root: str | os.PathLike, experiment_name: str, run_name: str = "") -> Path:

@@ -52,7 +52,7 @@ wait "${pids[@]}"
 # runs that shipped their weights (the checkpoint stays under LOG_DIR for RESUME2=1 on the warm machine)
 if [ "$(find "$OUT" -type f | wc -l)" -gt 8 ]; then
   for v in "${runs[@]}"; do
-    [ -f "$OUT/$v/stage2.pt" ] && rm -f "$OUT/$v/go2_mbc_stage2.pt.part_"* && echo "[$v] resumable parts left on the device"
+    [ -f "$OUT/$v/stage2.pt" ] && rm -f "$OUT/$v/"*.pt.part_* && echo "[$v] resumable parts left on the device"
   done
 fi
 cd "$root" && for v in "${runs[@]}"; do ls -la "$OUT/$v"; done

@@ -7,7 +7,9 @@ Writes resources/policies/go2_mbc/stage<k>.pt (another --method: its shipped fil
 manifest.json beside it; --print-dest prints that path and writes nothing. --deploy-only also drops the critics: the
 file plays, evaluates and exports, but does not go on training (scripts/device_train.sh ships a comparison method so,
 which keeps the tree under its 12 MB; its run's full checkpoint trains on); a deploy-only stage-2 file whose VAE is its
-shipped stage-1 file's names that file instead of copying it (`vae_from`). The file keeps the
+shipped stage-1 file's names that file instead of copying it (`vae_from`). --int8 (with --deploy-only) halves it
+again: Linear weights as int8 with a float16 scale per row, which `mbc_rl.checkpoint.load_checkpoint` turns back into
+float32 (a comparison row's file; docs/DESIGN.md gives the measured effect on the protocol). The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
 read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
 """
@@ -22,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from mbc_rl.checkpoint import atomic_save
+from mbc_rl.checkpoint import atomic_save, load_checkpoint, quantize_int8
 from mbc_rl.methods import METHODS, POLICIES_DIR, get_method
 
 
@@ -69,6 +71,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--stage", type=int, choices=(1, 2), required=True)
     p.add_argument("--print-dest", action="store_true", help="print where the weights would ship, and stop")
     p.add_argument("--deploy-only", action="store_true", help="drop the critics too (plays, evaluates, exports)")
+    p.add_argument("--int8", action="store_true", help="with --deploy-only: Linear weights as int8, one float16 scale "
+                   "per row (half the file: a comparison row's weights, so the table's rows fit the tree)")
     p.add_argument("--root", type=Path, default=POLICIES_DIR, help="the policies folder (default resources/policies)")
     p.add_argument("--card")
     p.add_argument("--num-envs", type=int, default=4096)
@@ -81,10 +85,12 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.checkpoint is None or args.card is None:
         p.error("give the checkpoint and --card (the card it trained on)")
-    state = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    if args.int8 and not args.deploy_only:
+        p.error("--int8 needs --deploy-only: a file that trains on keeps its weights in float16")
+    state = load_checkpoint(args.checkpoint, map_location="cpu")  # an int8 file is read back as float32
     out.parent.mkdir(parents=True, exist_ok=True)
-    shipped = strip(state, args.deploy_only)
-    atomic_save(share_vae(shipped) if args.deploy_only else shipped, out)
+    shipped = share_vae(strip(state, True)) if args.deploy_only else strip(state)
+    atomic_save(quantize_int8(shipped) if args.int8 else shipped, out)
     manifest_path = out.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
     commit = args.git_commit or subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
@@ -93,7 +99,7 @@ def main(argv: list[str] | None = None) -> None:
         "file": out.name, "format": state.get("format"), "iterations": int(state["iter"]),
         "env_steps": int(state["iter"]) * args.num_envs * args.steps_per_env, "num_envs": args.num_envs,
         "date": datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
-        "size_bytes": out.stat().st_size, "deploy_only": args.deploy_only,
+        "size_bytes": out.stat().st_size, "deploy_only": args.deploy_only, "int8": args.int8,
     }
     tau = state.get("tau", state.get("vae_tau"))  # MBC's gate threshold; a single-policy method has none
     if tau is not None:

@@ -155,7 +155,10 @@ def test_the_methods_table_and_its_results_section(runs, tmp_path, one_thread):
     assert rows["rma"]["checkpoint"] is None and set(rows["baseline"]["layouts"]) == {"up", "down", "discrete"}
     md = (tmp_path / "methods_perception_failure.md").read_text()
     assert "| `rma` | RMA | - | not trained (0 %) | not trained (100 %) | not trained (81 %) | not trained (8.20) |" in md
-    assert "| `mbc_no_vae` | - | - | not trained (-) |" in md
+    no_vae = next(line for line in md.splitlines() if line.startswith("| `mbc_no_vae` | - | "))  # no paper row
+    shipped_iter = torch.load(rows["mbc_no_vae"]["checkpoint"], weights_only=False)["iter"]
+    assert no_vae.startswith(f"| `mbc_no_vae` | - | {shipped_iter} | ") and no_vae.endswith(" (-) |")
+    assert "not trained" not in no_vae
     baseline = next(line for line in md.splitlines() if line.startswith("| `baseline` | Baseline | "))
     assert "not trained" not in baseline and baseline.endswith(" (11.53) |")  # ours, then the paper's
     trained = torch.load(runs["baseline", 1], weights_only=False)["iter"]

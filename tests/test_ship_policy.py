@@ -87,3 +87,35 @@ def test_a_deploy_only_stage2_file_names_its_stage1_files_vae_instead_of_copying
     torch.save({k: v for k, v in state.items()}, tmp_path / "orphan.pt")
     with pytest.raises(FileNotFoundError, match="git checkout -- resources/policies/nowhere/stage1.pt"):
         load_controller(str(tmp_path / "orphan.pt"), device="cpu")
+
+
+def test_int8_halves_a_deploy_only_file_and_plays_within_half_a_step(tmp_path):
+    from mbc_rl.checkpoint import load_checkpoint
+    from mbc_rl.controller import load_controller
+
+    shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"  # float16, critics kept
+    sizes = {}
+    for int8 in (False, True):
+        root = tmp_path / ("int8" if int8 else "float16")
+        ship_policy.main([str(shipped), "--method", "mbc_no_reg", "--stage", "2", "--card", "cpu", "--deploy-only",
+                          *(["--int8"] if int8 else []), "--root", str(root)])
+        sizes[int8] = (root / "mbc_no_reg" / "stage2.pt").stat().st_size
+    out = tmp_path / "int8" / "mbc_no_reg" / "stage2.pt"
+    assert sizes[True] < 0.55 * sizes[False]
+    raw = torch.load(out, weights_only=False)["percep"]["actor_state_dict"]
+    assert raw["mlp.0.weight"]["int8_rows"].dtype == torch.int8  # the file holds int8, the loader gives float32
+    before, after = (load_checkpoint(p)["percep"]["actor_state_dict"] for p in (shipped, out))
+    assert before.keys() == after.keys()
+    for key, w in before.items():
+        step = w.float().abs().amax(dim=1, keepdim=True) / 127 if w.dim() == 2 else 0.0
+        assert after[key].shape == w.shape
+        assert torch.all((after[key].float() - w.float()).abs() <= 0.5 * step + 1e-3 * w.float().abs() + 1e-7), key
+    assert not torch.equal(after["mlp.0.weight"].float(), before["mlp.0.weight"].float())  # it did quantize
+    assert json.loads((out.parent / "manifest.json").read_text())["stage2"]["int8"] is True
+    assert load_controller(str(out), device="cpu") is not None
+
+
+def test_int8_without_deploy_only_is_refused(tmp_path):
+    shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"
+    with pytest.raises(SystemExit):
+        ship_policy.main([str(shipped), "--stage", "2", "--card", "cpu", "--int8", "--root", str(tmp_path)])
