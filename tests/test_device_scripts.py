@@ -73,9 +73,11 @@ def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_
 
 
 def test_ab_of_two_shipped_stage2_runs_returns_their_weights_not_their_resumable_parts(tmp_path):
-    for v in "ab":  # what two shipped stage-2 runs leave: weights, 2 checkpoint parts (results.tgz and manifest follow)
+    # what two shipped stage-2 runs leave: weights, 2 checkpoint parts named by the run's experiment (results.tgz
+    # and manifest follow); an ablation's parts are go2_<method>.pt.part_*, not MBC's go2_mbc_stage2.pt.part_*
+    for v, exp in (("a", "go2_mbc_stage2"), ("b", "go2_mbc_no_vae")):
         (tmp_path / "out" / v).mkdir(parents=True)
-        for name in ("stage2.pt", "go2_mbc_stage2.pt.part_aa", "go2_mbc_stage2.pt.part_ab"):
+        for name in ("stage2.pt", f"{exp}.pt.part_aa", f"{exp}.pt.part_ab"):
             (tmp_path / "out" / v / name).write_bytes(b"x")
     result = ab(tmp_path, DEVICE="cpu", AB_A="seed=1", AB_B="seed=2")
     assert result.returncode == 0, result.stderr
