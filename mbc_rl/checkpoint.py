@@ -66,8 +66,9 @@ def quantize_int8(obj, min_numel: int = 1024):
         return {k: quantize_int8(v, min_numel) for k, v in obj.items()}
     if isinstance(obj, torch.Tensor) and obj.is_floating_point() and obj.dim() == 2 and obj.numel() >= min_numel:
         w = obj.detach().float().cpu()
-        scale = (w.abs().amax(dim=1, keepdim=True) / 127.0).clamp_min(1e-12).to(torch.float16).float()
-        return {"int8_rows": torch.round(w / scale).clamp(-127, 127).to(torch.int8), "scale": scale.to(torch.float16)}
+        # float16's smallest normal as the floor: an all-zero row gets a real step, not 0/0
+        scale = (w.abs().amax(dim=1, keepdim=True) / 127.0).to(torch.float16).clamp_min(torch.finfo(torch.float16).tiny)
+        return {"int8_rows": torch.round(w / scale.float()).clamp(-127, 127).to(torch.int8), "scale": scale}
     return obj
 
 

@@ -272,7 +272,8 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"Each cell: ours (the paper's). {result['num_envs']} robots per layout, {result['steps']} steps, "
         f"{args.device}, seed {args.seed}, {result['seconds']:.0f} s; the methods: docs/DESIGN.md, \"The comparison "
         f"methods\". iterations: the file's count (MBC and its ablations: stage 2's, each from the same stage-1 "
-        f"file, whose blind agent w/o pre-training resets; a rival: its training's, of a {BUDGET}-iteration budget).\n\n{table}\n\n    {command}\n")
+        f"file, whose blind agent w/o pre-training resets; a rival: its training's, of a {BUDGET}-iteration "
+        f"budget).\n\n{table}\n\n    {command}\n")
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
     return result

@@ -119,3 +119,13 @@ def test_int8_without_deploy_only_is_refused(tmp_path):
     shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"
     with pytest.raises(SystemExit):
         ship_policy.main([str(shipped), "--stage", "2", "--card", "cpu", "--int8", "--root", str(tmp_path)])
+
+
+def test_int8_keeps_an_all_zero_row_zero_and_finite():
+    from mbc_rl.checkpoint import dequantize_int8, quantize_int8
+
+    w = torch.randn(4, 512)
+    w[1] = 0.0  # a dead unit's row: its scale must not be 0 (0/0 would put NaN into the int8 entries)
+    back = dequantize_int8(quantize_int8({"w": w}))["w"]
+    assert torch.isfinite(back).all() and torch.equal(back[1], torch.zeros(512))
+    assert torch.all((back - w).abs() <= 0.5 * w.abs().amax(dim=1, keepdim=True) / 127 + 1e-6)
