@@ -57,14 +57,15 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
 
 
 _INT8_KEYS = {"int8_rows", "scale"}  # one quantized matrix: int8 entries and a float16 scale per output row
+_INT8_MIN_NUMEL = 1024  # smaller matrices (an output layer of 3 x 128) stay float16: they are not where the bytes are
 
 
-def quantize_int8(obj, min_numel: int = 1024):
-    """Every float matrix of at least `min_numel` entries (the Linear weights) as symmetric int8 with one scale per
-    output row: half a float16 file; the round-off is at most half a step, 1/254 of the row's largest weight."""
+def quantize_int8(obj):
+    """Every float matrix of at least `_INT8_MIN_NUMEL` entries (the Linear weights) as symmetric int8 with one scale
+    per output row: half a float16 file; the round-off is at most half a step, 1/254 of the row's largest weight."""
     if isinstance(obj, dict):
-        return {k: quantize_int8(v, min_numel) for k, v in obj.items()}
-    if isinstance(obj, torch.Tensor) and obj.is_floating_point() and obj.dim() == 2 and obj.numel() >= min_numel:
+        return {k: quantize_int8(v) for k, v in obj.items()}
+    if isinstance(obj, torch.Tensor) and obj.is_floating_point() and obj.dim() == 2 and obj.numel() >= _INT8_MIN_NUMEL:
         w = obj.detach().float().cpu()
         # float16's smallest normal as the floor: an all-zero row gets a real step, not 0/0
         scale = (w.abs().amax(dim=1, keepdim=True) / 127.0).to(torch.float16).clamp_min(torch.finfo(torch.float16).tiny)
