@@ -30,6 +30,7 @@ CHECKPOINT_FORMAT = "mbc-blind-v1"  # stage 1
 MULTI_AGENT_FORMAT = "mbc-multi-agent-v1"  # stage 2
 POLICY_FORMAT = "mbc-policy-v1"  # one PPO agent: the comparison methods (mbc_rl/methods.py)
 _MODEL_FILE = re.compile(r"^model_(\d+)\.pt$")
+REPO = Path(__file__).resolve().parents[1]  # a shipped file names another by its repo-relative path
 
 
 def atomic_save(obj: dict, path: str | os.PathLike) -> Path:
@@ -52,8 +53,18 @@ def atomic_save(obj: dict, path: str | os.PathLike) -> Path:
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | None = None) -> dict:
     """Load a checkpoint dict (it holds configs and optimizer states, hence weights_only=False); int8 weights (a
-    comparison row's shipped file, `quantize_int8`) come back as float32."""
-    return dequantize_int8(torch.load(path, map_location=map_location, weights_only=False))
+    comparison row's shipped file, `quantize_int8`) come back as float32, and a VAE named by `vae_from` (a shipped
+    stage-2 file's frozen VAE is its stage-1 file's: scripts/ship_policy.py) comes back as that file's
+    `vae_state_dict`."""
+    state = dequantize_int8(torch.load(path, map_location=map_location, weights_only=False))
+    if isinstance(state, dict) and "vae_from" in state and "vae_state_dict" not in state:
+        source = Path(state["vae_from"])
+        source = source if source.is_file() else REPO / source  # repo-relative, wherever we run
+        if not source.is_file():
+            raise FileNotFoundError(f"the VAE of {path} is {state['vae_from']}'s, which is missing (fix: git checkout "
+                                    f"-- {state['vae_from']})")
+        state["vae_state_dict"] = load_checkpoint(source, map_location)["vae_state_dict"]
+    return state
 
 
 _INT8_KEYS = {"int8_rows", "scale"}  # one quantized matrix: int8 entries and a float16 scale per output row

@@ -6,8 +6,9 @@
 Writes resources/policies/go2_mbc/stage<k>.pt (another --method: its shipped file, mbc_rl/methods.py) and updates
 manifest.json beside it; --print-dest prints that path and writes nothing. --deploy-only also drops the critics: the
 file plays, evaluates and exports, but does not go on training (scripts/device_train.sh ships a comparison method so,
-which keeps the tree under its 12 MB; its run's full checkpoint trains on); a deploy-only stage-2 file whose VAE is its
-shipped stage-1 file's names that file instead of copying it (`vae_from`). --int8 (with --deploy-only) halves it
+which keeps the tree under its 12 MB; its run's full checkpoint trains on). A stage-2 file whose VAE is its shipped
+stage-1 file's (stage 2 keeps the VAE frozen) names that file instead of copying it (`vae_from`, 0.6 MB less), and
+`mbc_rl.checkpoint.load_checkpoint` reads it back from there. --int8 (with --deploy-only) halves it
 again: Linear weights as int8 with a float16 scale per row, which `mbc_rl.checkpoint.load_checkpoint` turns back into
 float32 (a comparison row's file; docs/DESIGN.md gives the measured effect on the protocol). The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
@@ -52,12 +53,12 @@ def strip(obj, deploy_only: bool = False):
 
 
 def share_vae(shipped: dict) -> dict:
-    """A deploy-only stage-2 file whose VAE is its stage-1 file's (trained in stage 1, frozen in stage 2) names that
-    file (`vae_from`) instead of copying it, when the stage-1 file is a repo-relative path that exists: 0.6 MB less."""
+    """A stage-2 file whose VAE is its stage-1 file's (trained in stage 1, frozen in stage 2) names that file
+    (`vae_from`) instead of copying it, when the stage-1 file is a repo-relative path that exists: 0.6 MB less."""
     source = (shipped.get("stage1") or {}).get("checkpoint")
     if "vae_state_dict" not in shipped or not source or Path(source).is_absolute() or not Path(source).is_file():
         return shipped
-    theirs = torch.load(source, map_location="cpu", weights_only=False).get("vae_state_dict") or {}
+    theirs = load_checkpoint(source, map_location="cpu").get("vae_state_dict") or {}
     mine = shipped["vae_state_dict"]
     if theirs.keys() != mine.keys() or not all(torch.equal(mine[k], theirs[k].to(mine[k].dtype)) for k in mine):
         return shipped
@@ -89,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
         p.error("--int8 needs --deploy-only: a file that trains on keeps its weights in float16")
     state = load_checkpoint(args.checkpoint, map_location="cpu")  # an int8 file is read back as float32
     out.parent.mkdir(parents=True, exist_ok=True)
-    shipped = share_vae(strip(state, True)) if args.deploy_only else strip(state)
+    shipped = share_vae(strip(state, args.deploy_only))
     atomic_save(quantize_int8(shipped) if args.int8 else shipped, out)
     manifest_path = out.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}

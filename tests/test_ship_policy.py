@@ -9,6 +9,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import ship_policy  # noqa: E402
+from mbc_rl.checkpoint import load_checkpoint  # noqa: E402
 
 
 @pytest.mark.parametrize("method, stage, relative", [("mbc", 1, "go2_mbc/stage1.pt"), ("mbc", 2, "go2_mbc/stage2.pt"),
@@ -58,26 +59,30 @@ def test_deploy_only_drops_the_critics_and_still_plays(tmp_path):
     assert load_controller(str(out), device="cpu") is not None
 
 
-def test_a_deploy_only_stage2_file_names_its_stage1_files_vae_instead_of_copying_it(tmp_path, monkeypatch):
+def test_a_stage2_file_names_its_stage1_files_vae_instead_of_copying_it(tmp_path, monkeypatch):
     from mbc_rl.controller import load_controller
 
     repo = Path(__file__).resolve().parents[1]
     monkeypatch.chdir(repo)  # the stage-1 path inside the file is repo-relative, as training wrote it
-    shipped = torch.load(repo / "resources/policies/go2_mbc/stage2.pt", weights_only=False)
+    shipped = load_checkpoint(repo / "resources/policies/go2_mbc/stage2.pt")  # vae_from resolved
+    stage1_vae = torch.load(repo / "resources/policies/go2_mbc/stage1.pt", weights_only=False)["vae_state_dict"]
     assert shipped["stage1"]["checkpoint"] == "resources/policies/go2_mbc/stage1.pt"
+    assert all(torch.equal(shipped["vae_state_dict"][k], stage1_vae[k]) for k in stage1_vae)
     ckpt = tmp_path / "model.pt"
-    torch.save(shipped, ckpt)
-    ship_policy.main([str(ckpt), "--method", "mbc_no_vae", "--stage", "2", "--card", "cpu", "--deploy-only",
-                      "--root", str(tmp_path / "policies")])
-    out = tmp_path / "policies" / "mbc_no_vae" / "stage2.pt"
-    state = torch.load(out, weights_only=False)
-    assert "vae_state_dict" not in state and state["vae_from"] == "resources/policies/go2_mbc/stage1.pt"
+    torch.save({k: v for k, v in shipped.items() if k != "vae_from"}, ckpt)  # as training writes it: a VAE copy
+    for deploy in ([], ["--deploy-only"]):  # a file that trains on shares it too (stage 2 never moves the VAE)
+        ship_policy.main([str(ckpt), "--method", "mbc_no_vae", "--stage", "2", "--card", "cpu", *deploy,
+                          "--root", str(tmp_path / "policies")])
+        out = tmp_path / "policies" / "mbc_no_vae" / "stage2.pt"
+        state = torch.load(out, weights_only=False)
+        assert "vae_state_dict" not in state and state["vae_from"] == "resources/policies/go2_mbc/stage1.pt"
+        assert ("critic_state_dict" in state["blind"]) == (not deploy)
     monkeypatch.chdir(tmp_path)  # found from the repo root wherever we run
     vae = load_controller(str(out), device="cpu").vae.state_dict()
-    assert all(torch.equal(vae[k], shipped["vae_state_dict"][k].float()) for k in vae)
+    assert all(torch.equal(vae[k], stage1_vae[k].float()) for k in vae)
 
-    shipped["vae_state_dict"] = {k: v + 1 for k, v in shipped["vae_state_dict"].items()}  # not stage 1's VAE: kept
-    torch.save(shipped, ckpt)
+    changed = {k: v + 1 for k, v in shipped["vae_state_dict"].items()}  # not stage 1's VAE: kept
+    torch.save({**{k: v for k, v in shipped.items() if k != "vae_from"}, "vae_state_dict": changed}, ckpt)
     monkeypatch.chdir(repo)
     ship_policy.main([str(ckpt), "--method", "mbc_no_vae", "--stage", "2", "--card", "cpu", "--deploy-only",
                       "--root", str(tmp_path / "policies")])
@@ -90,7 +95,6 @@ def test_a_deploy_only_stage2_file_names_its_stage1_files_vae_instead_of_copying
 
 
 def test_int8_halves_a_deploy_only_file_and_plays_within_half_a_step(tmp_path):
-    from mbc_rl.checkpoint import load_checkpoint
     from mbc_rl.controller import load_controller
 
     shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"  # float16, critics kept

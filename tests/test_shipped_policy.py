@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from mbc_rl.checkpoint import load_blind_agent
+from mbc_rl.checkpoint import load_blind_agent, load_checkpoint
 
 DEST = Path("resources/policies/go2_mbc")
 
@@ -41,8 +41,7 @@ def train_one_iteration_from_shipped(tmp_path, stage: int, num_cols: int, num_en
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     experiment = "go2_mbc" if stage == 1 else "go2_mbc_stage2"
     (ckpt,) = sorted(tmp_path.glob(f"{experiment}/*/model_*.pt"))
-    return (torch.load(shipped, map_location="cpu", weights_only=False),
-            torch.load(ckpt, map_location="cpu", weights_only=False))
+    return load_checkpoint(shipped, map_location="cpu"), load_checkpoint(ckpt, map_location="cpu")
 
 
 def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):

@@ -13,7 +13,6 @@ largest tallest-edge D_i (mbc_rl/modules/heightmap_edges.py) over the same held-
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import torch
 import torch.nn as nn
@@ -22,8 +21,6 @@ from mbc_rl.distributed import all_gather_cat, average_gradients
 from mbc_rl.modules.heightmap_edges import tallest_edge
 from mbc_rl.optim import make_optimizer
 from rsl_rl.modules import MLP
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 class HeightmapVAE(nn.Module):
@@ -73,16 +70,12 @@ class HeightmapVAE(nn.Module):
 
     @classmethod
     def from_state(cls, state: dict, device: str | torch.device = "cpu") -> HeightmapVAE:
-        """Rebuild from a checkpoint dict (keys `vae_config`, `vae_state_dict`; or `vae_from`, the repo-relative file
-        whose VAE it is, as a deploy-only stage-2 file names its stage-1 file: scripts/ship_policy.py)."""
+        """Rebuild from a checkpoint dict (keys `vae_config`, `vae_state_dict`; `mbc_rl.checkpoint.load_checkpoint`
+        fills the latter in for a file that names its stage-1 file's VAE, `vae_from`)."""
+        if "vae_state_dict" not in state:
+            raise KeyError("this checkpoint dict has no vae_state_dict (fix: read the file with "
+                           "mbc_rl.checkpoint.load_checkpoint, which resolves vae_from)")
         vae = cls(**state["vae_config"]).to(device)
-        if "vae_state_dict" not in state and "vae_from" in state:
-            source = Path(state["vae_from"])
-            source = source if source.is_file() else REPO / source  # from the repo root, wherever we run
-            if not source.is_file():
-                raise FileNotFoundError(f"the VAE of this file is {state['vae_from']}'s, which is missing (fix: "
-                                        f"git checkout -- {state['vae_from']})")
-            state = torch.load(source, map_location=device, weights_only=False)
         vae.load_state_dict(state["vae_state_dict"])
         return vae
 
