@@ -189,6 +189,17 @@ def test_the_perceptive_noise_is_capped_at_its_initial_std(stage1_path):
     assert make_runner(stage1_path, percep_policy__max_std=1.0).percep_alg.actor.distribution.std_range[1] == 1.0
 
 
+def test_a_stage2_file_gives_its_shapes_but_not_its_noise_bounds():
+    """--init-weights stage2.pt with --train-set percep_policy.max_std=0.4 once trained under the file's 0.25 cap."""
+    state = ckpt.load_checkpoint(Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt")
+    assert state["train_cfg"]["percep"]["actor"]["distribution_cfg"]["std_range"] == [0.0, 0.25]
+    own = stage2_dict(percep_policy__max_std=0.4, percep_policy__init_std=0.4)
+    own["percep"]["actor"]["hidden_dims"] = [8]  # a shape the file overrides
+    adopted = adopt_architecture(own, state)["percep"]["actor"]
+    assert adopted["hidden_dims"] == state["train_cfg"]["percep"]["actor"]["hidden_dims"]
+    assert adopted["distribution_cfg"]["std_range"] == [0.0, 0.4] and adopted["distribution_cfg"]["init_std"] == 0.4
+
+
 # --- the gate and P ---------------------------------------------------------------------------------------------------
 def test_penalty_equals_a_hand_computation_with_errors_on_both_sides_of_tau():
     torch.manual_seed(0)

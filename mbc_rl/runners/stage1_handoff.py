@@ -46,16 +46,25 @@ def resolve_stage1_checkpoint(log_root: str | os.PathLike, experiment_name: str,
     return path
 
 
+def _adopt(own: dict, saved: dict) -> None:
+    """One agent's shapes from `saved`; its action noise (`distribution_cfg`: init_std, std_range) stays the run's
+    own, a training choice (--train-set percep_policy.max_std) that the std parameter's shape does not depend on."""
+    noise = copy.deepcopy(own["actor"].get("distribution_cfg"))
+    own.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
+    if noise is not None:
+        own["actor"]["distribution_cfg"] = noise
+
+
 def adopt_architecture(train_cfg: dict, state: dict) -> dict:
     """Take the network shapes from a checkpoint so its weights load: a stage-1 one gives the VAE (and the blind
     agent's actor, critic and obs groups when it is pretrained); a stage-2 one (resume) gives everything."""
     saved = state["train_cfg"]
     if state.get("format") == CHECKPOINT_FORMAT:
         if train_cfg["blind_init"] == "pretrained":
-            train_cfg.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
+            _adopt(train_cfg, saved)
     elif state.get("format") == MULTI_AGENT_FORMAT:
-        train_cfg.update({key: copy.deepcopy(saved[key]) for key in ARCHITECTURE_KEYS})
-        train_cfg["percep"].update({key: copy.deepcopy(saved["percep"][key]) for key in ARCHITECTURE_KEYS})
+        _adopt(train_cfg, saved)
+        _adopt(train_cfg["percep"], saved["percep"])
     else:
         raise ValueError(f"unknown checkpoint format {state.get('format')!r}")
     vae_config = state["vae_config"]
