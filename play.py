@@ -29,6 +29,7 @@ import torch  # noqa: E402
 
 from configs.overrides import parse_set_args  # noqa: E402
 from mbc_rl import metrics  # noqa: E402
+from mbc_rl.card import card_name  # noqa: E402
 from mbc_rl.controller import MbcController, add_controller_args, controller_from_args  # noqa: E402
 from mbc_rl.rollout import STAIRS, make_protocol_env, play_terrain, rollout  # noqa: E402
 
@@ -236,6 +237,7 @@ def main(argv: list[str] | None = None) -> dict:
     command = shlex.join(["python", "play.py", *(sys.argv[1:] if argv is None else argv)])
     rise = env.cfg.terrain.step_height[0] if args.terrain in STAIRS else None  # after any --set
     result = {"controller": controller.source, "terrain": args.terrain, "stair_rise_m": rise, "device": args.device,
+              "card": card_name(args.device),
               "percep_after_drop": None if drop is None else ("off" if args.percep_off_after_drop else "on"),
               **summary(traj, drop), "command": command}
     field = args.terrain if rise is None else f"{args.terrain} ({rise:.2f} m rise)"

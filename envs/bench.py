@@ -20,6 +20,7 @@ import torch
 import warp as wp
 
 import envs
+from mbc_rl.card import card_name
 from configs.overrides import parse_set_args
 
 
@@ -82,7 +83,7 @@ def run(task: str, num_envs: int, device: str, stage: int, steps: int, overrides
     ratio = env_sps / (physics_sps / env.cfg.sim.decimation)
     out = {
         "task": task, "stage": stage, "num_envs": num_envs, "device": str(dev),
-        "card": torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu",
+        "card": card_name(dev),
         "env_steps_per_s": round(env_sps, 1), "physics_steps_per_s": round(physics_sps, 1),
         "physics_limit_env_steps_per_s": round(physics_sps / env.cfg.sim.decimation, 1),
         "env_over_physics_limit": round(ratio, 3), "build_and_compile_s": round(build_s, 1),

@@ -38,6 +38,7 @@ from configs import terrain as layouts
 from configs.overrides import parse_set_args
 from configs.methods import BUDGET
 from mbc_rl import metrics
+from mbc_rl.card import card_name
 from mbc_rl.checkpoint import load_checkpoint
 from mbc_rl.controller import Controller, add_controller_args, controller_from_args, load_controller
 from mbc_rl.methods import METHODS, get_method
@@ -261,7 +262,8 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
     result = run_methods(names, method_checkpoints(names, given), args.task, args.device, overrides, args.num_envs,
                          args.steps or 1000)
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
-    result.update(device=args.device, seed=args.seed, seconds=time.time() - start, command=command)
+    result.update(device=args.device, card=card_name(args.device), seed=args.seed, seconds=time.time() - start,
+                  command=command)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / "methods_perception_failure"
@@ -270,7 +272,7 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
     stem.with_suffix(".md").write_text(
         "# The comparison methods under perception failure (the paper's comparison table)\n\n"
         f"Each cell: ours (the paper's). {result['num_envs']} robots per layout, {result['steps']} steps, "
-        f"{args.device}, seed {args.seed}, {result['seconds']:.0f} s; the methods: docs/DESIGN.md, \"The comparison "
+        f"{args.device} ({result['card']}), seed {args.seed}, {result['seconds']:.0f} s; the methods: docs/DESIGN.md, \"The comparison "
         f"methods\". iterations: the file's count (MBC and its ablations: stage 2's, each from the same stage-1 "
         f"file, whose blind agent w/o pre-training resets; a rival: its training's, of a {BUDGET}-iteration "
         f"budget).\n\n{table}\n\n    {command}\n")
@@ -318,14 +320,14 @@ def main(argv: list[str] | None = None) -> dict:
         result = run_perception_failure(setup, args.num_envs, args.steps or 1000)
         table = perception_failure_markdown(result)
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
-    result.update(controller=controller.source, device=args.device, seed=args.seed, overrides=setup.overrides,
-                  seconds=time.time() - start, command=command)
+    result.update(controller=controller.source, device=args.device, card=card_name(args.device), seed=args.seed,
+                  overrides=setup.overrides, seconds=time.time() - start, command=command)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"eval_{args.protocol.replace('-', '_')}"
     stem.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
-    header = (f"# {args.protocol} evaluation\n\nController: {controller.source}. Device: {args.device}. "
-              f"Seed {args.seed}. {result['seconds']:.0f} s.\n\n")
+    header = (f"# {args.protocol} evaluation\n\nController: {controller.source}. Device: {args.device} "
+              f"({result['card']}). Seed {args.seed}. {result['seconds']:.0f} s.\n\n")
     stem.with_suffix(".md").write_text(header + table + "\n\n" + __doc__.split("\n\n", 2)[2])
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)

@@ -14,6 +14,7 @@ import torch
 
 from configs import terrain as layouts
 from mbc_rl import metrics
+from mbc_rl.card import card_name
 from mbc_rl.eval import CLEARANCE, PAPER_COMPARISON, main as eval_main, tough_target
 from mbc_rl.rollout import make_protocol_env, rollout
 
@@ -230,6 +231,9 @@ def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_ev
     assert "    python play.py --random-init --num-envs 2 --duration 1s --drop-heightmap-at 0.5s --terrain stairs " \
            "--stair-rise 0.05" in text
     assert "| 2 (`stage2.pt`) |" in text and "![stage1_training](figures/stage1_training.png)" in text
+    # CPU numbers differ between CPU models: the page and each table name the processor they came from
+    assert pf["card"] == card_name("cpu") and f"(this page: {pf['card']})" in text
+    assert f"Device: cpu ({pf['card']}), seed 0" in text and play["card"] == pf["card"]
     assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in text  # the comparison table, ours on top
     assert f"| **ours** | {pf['ours']['Up Stair Success']:.0f} % |" in text
     assert "| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |" in text

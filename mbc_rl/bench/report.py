@@ -3,20 +3,19 @@ printed after the JSON."""
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import importlib.metadata
 import os
 import platform
 import shlex
 import subprocess
-from pathlib import Path
 from typing import Any
 
 import torch
 import warp as wp
 
 from mbc_rl.bench.paths import REPO
+from mbc_rl.card import card_name
 
 TARGET_ENV_RATIO = 0.75
 TARGET_STAGE2_STEPS = 150_000.0
@@ -37,16 +36,8 @@ def _version(dist: str) -> str | None:
         return None
 
 
-def _cpu_name() -> str:
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
-
-
 def metadata(device: torch.device, argv: list[str], quick: bool) -> dict:
-    card = torch.cuda.get_device_name(device) if device.type == "cuda" else _cpu_name()
+    card = card_name(device)
     status = _git("status", "--porcelain", "--untracked-files=no")
     return {
         "card": card, "device": str(device), "quick": quick,
