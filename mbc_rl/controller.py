@@ -113,16 +113,18 @@ class Controller(nn.Module):
         self.source = source
         self.env_overrides = dict(env_overrides or {})  # what the method changed in the env (its history length)
         self.last_state: torch.Tensor | None = None
-        self.percep_on = True  # False: the robot applies the blind agent's action alone (an MBC ablation, play.py)
+        # the perceptive agent's share of the summed action: 1 as trained; 0 switches it off (an MBC ablation,
+        # play.py --percep-off-after-drop); other values are a probe (scripts/curriculum_check.py --percep-scale)
+        self.percep_scale = 1.0
 
     @property
     def device(self) -> torch.device:
         return self.deploy.default_joint_pos.device
 
     def begin(self, num_envs: int) -> None:
-        """Start N fresh episodes: the fed-back state zero, both agents on."""
+        """Start N fresh episodes: the fed-back state zero, both agents on as trained."""
         self.last_state = torch.zeros(num_envs, self.deploy.state_dim, device=self.device)
-        self.percep_on = True
+        self.percep_scale = 1.0
 
     def check_obs(self, obs: TensorDict) -> None:
         """A clear error when the env's observation groups differ from the ones the agents were built for."""
@@ -165,8 +167,8 @@ class MbcController(Controller):
     def act(self, obs: TensorDict) -> ControllerStep:
         targets, actions, a_percep = self.run_deploy(obs)
         a_blind = actions - a_percep
-        if not self.percep_on:  # the perceptive agent switched off: the blind agent sees and applies a_percep = 0
-            a_percep = torch.zeros_like(a_percep)
+        if self.percep_scale != 1.0:  # the robot applies, and the blind agent sees, the scaled a_percep (0: off)
+            a_percep = self.percep_scale * a_percep
             actions = summed_action(a_blind, a_percep)
             targets = self.deploy.joint_targets(actions)
         self.last_state = a_percep

@@ -182,7 +182,7 @@ def rollout(env, controller: MbcController, steps: int, drop_step: int | None = 
     rec = _Recorder(env, steps, record_env)
     if drop_step is not None and drop_step <= 0:
         env.set_heightmap_available(torch.zeros(env.num_envs, dtype=torch.bool, device=env.device))
-        controller.percep_on = not percep_off_at_drop
+        controller.percep_scale = 0.0 if percep_off_at_drop else 1.0
     rec.state(0, env, obs)
     for t in range(steps):
         out = controller.act(obs)
@@ -190,7 +190,7 @@ def rollout(env, controller: MbcController, steps: int, drop_step: int | None = 
         if drop_step is not None and t + 1 == drop_step:
             # the observation this step returns is the first dark one; the switch keeps it dark for good
             env.set_heightmap_available(torch.zeros(env.num_envs, dtype=torch.bool, device=env.device))
-            controller.percep_on = not percep_off_at_drop
+            controller.percep_scale = 0.0 if percep_off_at_drop else 1.0
         obs, _, dones, _ = env.step(out.actions)
         controller.reset_envs(dones)
         rec.state(t + 1, env, obs, reset=dones.bool())

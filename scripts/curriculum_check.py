@@ -9,6 +9,7 @@ robots under a walking command are off their heading (and walk so), with their m
 With --level the robots stay on that row (the rules are counted, not applied): where promotions and demotions
 balance is where the curriculum settles. The policy acts deterministically unless --noise-std adds Gaussian action
 noise: `train` samples the checkpoint's own action std, as the training rollouts that the curriculum judges do.
+--percep-scale K multiplies an MBC file's perceptive action (a probe: how much of a row's skill is that agent's).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import envs
 from configs.overrides import parse_set_args
 from envs.rotations import wrap_to_pi
 from mbc_rl.checkpoint import action_noise_std
-from mbc_rl.controller import load_controller
+from mbc_rl.controller import MbcController, load_controller
 
 
 def shares(rows: list[dict]) -> dict:
@@ -69,6 +70,9 @@ def main() -> None:
                    help="env config override, e.g. --set 'commands.lin_vel_x=(-0.5,1.2)' (repeatable)")
     p.add_argument("--noise-std", default=None, metavar="train|STD",
                    help="Gaussian action noise: 'train' = the checkpoint's own std (as in training rollouts)")
+    p.add_argument("--percep-scale", type=float, default=1.0, metavar="K",
+                   help="a probe: the perceptive agent's action times K, as the robot applies it and the blind agent "
+                        "sees it (1: as trained, 0: the blind agent alone)")
     args = p.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(args.seed)  # the action noise repeats with the seed
@@ -77,6 +81,8 @@ def main() -> None:
         overrides.update({"terrain.mix": {args.type: 1.0}, "terrain.num_cols": 4})
     env = envs.make_env("go2_mbc", args.num_envs, args.device, stage=args.stage, **overrides)
     ctl = load_controller(args.checkpoint, args.device, "go2_mbc")
+    if args.percep_scale != 1.0 and not isinstance(ctl, MbcController):
+        raise SystemExit(f"--percep-scale needs an MBC checkpoint (two agents); {args.checkpoint} is one policy")
     try:
         noise_std = action_noise_std(args.noise_std, args.checkpoint, args.device)
     except ValueError as error:
@@ -106,6 +112,7 @@ def main() -> None:
     cur.update_masked = counting_update
     obs = env.get_observations()
     ctl.begin(env.num_envs)
+    ctl.percep_scale = args.percep_scale
     heading = torch.zeros(4, device=env.device)  # walking-command samples: all, off heading, off and walking, progress
     for _ in range(args.steps):
         out = ctl.act(obs)
@@ -117,7 +124,7 @@ def main() -> None:
         cmd_lo = torch.where(new, x, torch.minimum(cmd_lo, x))
         cmd_hi = torch.where(new, x, torch.maximum(cmd_hi, x))
     print(json.dumps({
-        "type": args.type or "mix", "level": args.level, "noise_std": args.noise_std, "step_height_m": list(env.terrain.cfg.step_height),
+        "type": args.type or "mix", "level": args.level, "noise_std": args.noise_std, "percep_scale": args.percep_scale, "step_height_m": list(env.terrain.cfg.step_height),
         "all": shares(ended),
         "forward": shares([e for e in ended if e["cmd_lo"] > 0.0]),
         "backward_at_some_time": shares([e for e in ended if e["cmd_lo"] < 0.0]),

@@ -64,7 +64,22 @@ def test_the_ablation_switches_the_perceptive_agent_off_at_the_drop(one_thread):
     assert (traj.a_percep_norm[drop:] == 0).all() and (traj.a_blind_norm[drop:] > 0).all()
     assert (controller.last_a_percep == 0).all()  # the blind agent is fed a_percep = 0 too
     controller.begin(3)
-    assert controller.percep_on  # a new rollout starts with both agents on
+    assert controller.percep_scale == 1.0  # a new rollout starts with both agents on
+
+
+def test_percep_scale_scales_what_the_robot_applies_and_the_blind_agent_sees(one_thread):
+    env = make_protocol_env("go2_mbc", 3, "cpu", play_terrain("stairs"), 4, overrides=TINY)
+    obs, controller = env.get_observations(), random_controller()
+    controller.begin(3)
+    trained = controller.act(obs)
+    controller.begin(3)
+    controller.percep_scale = 2.0
+    probe = controller.act(obs)
+    assert torch.equal(probe.a_blind, trained.a_blind)  # same fed-back state, same blind action
+    assert torch.allclose(probe.a_percep, 2.0 * trained.a_percep) and (trained.a_percep.abs() > 0).any()
+    assert torch.allclose(probe.actions, probe.a_blind + probe.a_percep)
+    assert torch.equal(controller.last_a_percep, probe.a_percep)  # the blind agent is fed the scaled action
+    assert not torch.allclose(probe.joint_targets, trained.joint_targets)
 
 
 def test_the_ablation_needs_a_drop_time():
