@@ -1,6 +1,7 @@
 """Training curves from TensorBoard event files: `python scripts/plot_runs.py RUN_DIR [RUN_DIR ...] --out PNG`;
 `--levels`: one panel per run with the mean curriculum level of each terrain type (/Curriculum/level_<type>);
-`--save-curves FILE ...`: each run's plotted curves as a small JSON (FILE ends in .curves.json) that a later call
+`--save-curves FILE ...`: each run's plotted curves as a small JSON (FILE ends in .curves.json, or .curves.json.xz
+compressed, as docs/runs/ keeps them) that a later call
 takes in place of the run; `--summary`: JSON of each run's panel tags, per-type levels and reward terms (first and
 last value, and the mean of the last tenth of the run), and the share of iterations whose PPO rate sat at the
 KL-adaptive floor, to read a run's progress without the plots."""
@@ -9,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import lzma
 import sys
 from pathlib import Path
 from typing import NamedTuple
@@ -43,14 +45,19 @@ class Point(NamedTuple):
     value: float
 
 
-CURVES_SUFFIX = ".curves.json"  # a run's plotted curves, kept small enough to commit (`--save-curves`)
+CURVES_SUFFIXES = (".curves.json", ".curves.json.xz")  # a run's plotted curves (`--save-curves`); .xz: a fifth the size
+
+
+def _curves_open(path: str, mode: str):
+    return lzma.open(path, mode) if path.endswith(".xz") else open(path, mode)
 
 
 def scalars(run: str) -> dict[str, list]:
     """A run's scalars by tag: from its TensorBoard events, or from a `--save-curves` file (event files stay on the
     machine that trained; the curves file redraws a figure later, beside new runs)."""
-    if run.endswith(CURVES_SUFFIX):
-        return {tag: [Point(*p) for p in points] for tag, points in json.loads(Path(run).read_text()).items()}
+    if run.endswith(CURVES_SUFFIXES):
+        with _curves_open(run, "rt") as f:
+            return {tag: [Point(*p) for p in points] for tag, points in json.load(f).items()}
     ea = EventAccumulator(run, size_guidance={"scalars": 0})
     ea.Reload()
     return {tag: ea.Scalars(tag) for tag in ea.Tags()["scalars"]}
@@ -58,12 +65,14 @@ def scalars(run: str) -> dict[str, list]:
 
 def save_curves(run: str, out: str) -> None:
     """The panels' and per-type levels' curves of one run, 5 significant digits: a figure's data in ~10 KB."""
-    if not out.endswith(CURVES_SUFFIX):
-        raise SystemExit(f"--save-curves: {out} must end in {CURVES_SUFFIX} (so plot_runs reads it back as a run)")
+    if not out.endswith(CURVES_SUFFIXES):
+        raise SystemExit(f"--save-curves: {out} must end in {' or '.join(CURVES_SUFFIXES)} (so plot_runs reads it "
+                         "back as a run)")
     wanted = {tag for tag, _ in PANELS}
     curves = {tag: [[e.step, float(f"{e.value:.5g}")] for e in ev] for tag, ev in sorted(scalars(run).items())
               if tag in wanted or tag.startswith("/Curriculum/level_")}
-    Path(out).write_text(json.dumps(curves, separators=(",", ":")) + "\n")
+    with _curves_open(out, "wt") as f:
+        f.write(json.dumps(curves, separators=(",", ":")) + "\n")
 
 
 def plot_levels(runs: list[str], labels: list[str], out: str) -> None:
@@ -117,7 +126,7 @@ def main() -> None:
     p.add_argument("--best", metavar="TAG", help="print the run with the highest last-tenth mean of TAG, e.g. "
                    "/Curriculum/level_stairs_up (a device call goes on with the winner of an A/B)")
     p.add_argument("--save-curves", nargs="*", metavar="FILE", help=f"write each run's curves to FILE (one per run, "
-                   f"ending in {CURVES_SUFFIX}), which later calls take as a run")
+                   f"ending in .curves.json, or .curves.json.xz compressed), which later calls take as a run")
     args = p.parse_args()
     if args.save_curves:
         if len(args.save_curves) != len(args.runs):

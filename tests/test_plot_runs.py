@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import lzma
 import subprocess
 import sys
 from pathlib import Path
@@ -88,6 +89,13 @@ def test_saved_curves_stand_in_for_the_run_they_came_from(tmp_path):
     drawn = subprocess.run([*plot, str(saved), str(tmp_path / "run"), "--out", str(tmp_path / "f.png")], cwd=REPO,
                            capture_output=True, text=True, timeout=120)
     assert drawn.returncode == 0 and (tmp_path / "f.png").stat().st_size > 0, drawn.stderr[-2000:]
+    packed = tmp_path / "run.curves.json.xz"  # docs/runs/ keeps them compressed: the same curves, read back alike
+    result = subprocess.run([*plot, str(tmp_path / "run"), "--save-curves", str(packed)], cwd=REPO,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert json.loads(lzma.decompress(packed.read_bytes())) == curves
+    summary = subprocess.run([*plot, "--summary", str(packed)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert json.loads(summary.stdout)[str(packed)]["Train/mean_reward"]["last"] == [19, 2.3457]
     bad = subprocess.run([*plot, str(tmp_path / "run"), "--save-curves", str(tmp_path / "x.json")], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0 and "must end in .curves.json" in bad.stderr
