@@ -272,10 +272,10 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
     stem.with_suffix(".md").write_text(
         "# The comparison methods under perception failure (the paper's comparison table)\n\n"
         f"Each cell: ours (the paper's). {result['num_envs']} robots per layout, {result['steps']} steps, "
-        f"{args.device} ({result['card']}), seed {args.seed}, {result['seconds']:.0f} s; the methods: docs/DESIGN.md, \"The comparison "
-        f"methods\". iterations: the file's count (MBC and its ablations: stage 2's, each from the same stage-1 "
-        f"file, whose blind agent w/o pre-training resets; a rival: its training's, of a {BUDGET}-iteration "
-        f"budget).\n\n{table}\n\n    {command}\n")
+        f"{args.device} ({result['card']}), seed {args.seed}, {result['seconds']:.0f} s; the methods: "
+        f"docs/DESIGN.md, \"The comparison methods\". iterations: the file's count (MBC and its ablations: stage 2's, "
+        f"each from the same stage-1 file, whose blind agent w/o pre-training resets; a rival: its training's, of a "
+        f"{BUDGET}-iteration budget).\n\n{table}\n\n    {command}\n")
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
     return result

@@ -124,7 +124,8 @@ def main() -> None:
         cmd_lo = torch.where(new, x, torch.minimum(cmd_lo, x))
         cmd_hi = torch.where(new, x, torch.maximum(cmd_hi, x))
     print(json.dumps({
-        "type": args.type or "mix", "level": args.level, "noise_std": args.noise_std, "percep_scale": args.percep_scale, "step_height_m": list(env.terrain.cfg.step_height),
+        "type": args.type or "mix", "level": args.level, "noise_std": args.noise_std, "percep_scale": args.percep_scale,
+        "step_height_m": list(env.terrain.cfg.step_height),
         "all": shares(ended),
         "forward": shares([e for e in ended if e["cmd_lo"] > 0.0]),
         "backward_at_some_time": shares([e for e in ended if e["cmd_lo"] < 0.0]),
