@@ -113,7 +113,8 @@ card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo c
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
 if [ "${SHIP:-1}" = 1 ]; then  # SHIP=0 (device_ab.sh with 3-4 runs): the checkpoint alone, shipped here later
   trained | while read -r stage ckpt; do  # package only what this call trained
-    deploy=(); [ "$METHOD" = mbc ] || deploy=(--deploy-only --int8)  # a comparison row: no critics, int8 (tree < 12 MB)
+    # MBC's files train on: float16 actors, int8 critics; a comparison row: no critics, int8 (tree < 12 MB)
+    deploy=(--int8-critics); [ "$METHOD" = mbc ] || deploy=(--deploy-only --int8)
     python scripts/ship_policy.py "$ckpt" --method "$METHOD" --stage "$stage" "${deploy[@]}" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \
       && cp "$(python scripts/ship_policy.py --method "$METHOD" --stage "$stage" --print-dest)" "$OUT/"
   done

@@ -10,7 +10,9 @@ which keeps the tree under its 12 MB; its run's full checkpoint trains on). A st
 stage-1 file's (stage 2 keeps the VAE frozen) names that file instead of copying it (`vae_from`, 0.6 MB less), and
 `mbc_rl.checkpoint.load_checkpoint` reads it back from there. --int8 (with --deploy-only) halves it
 again: Linear weights as int8 with a float16 scale per row, which `mbc_rl.checkpoint.load_checkpoint` turns back into
-float32 (a comparison row's file; docs/DESIGN.md gives the measured effect on the protocol). The file keeps the
+float32 (a comparison row's file; docs/DESIGN.md gives the measured effect on the protocol). --int8-critics quantizes
+the critics alone: they never act, they only warm-start a fine-tune, so every measured number (the actors', the VAE's)
+stays the float16 file's, in 0.3 MB less per critic (MBC's shipped files; DESIGN, "Shipped weights"). The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
 read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
 """
@@ -52,6 +54,13 @@ def strip(obj, deploy_only: bool = False):
     return obj
 
 
+def quantize_critics(obj):
+    """Every `critic_state_dict` (at any depth: a stage-2 file has one per agent) as `quantize_int8` writes it."""
+    if isinstance(obj, dict):
+        return {k: quantize_int8(v) if k == "critic_state_dict" else quantize_critics(v) for k, v in obj.items()}
+    return obj
+
+
 def share_vae(shipped: dict) -> dict:
     """A stage-2 file whose VAE is its stage-1 file's (trained in stage 1, frozen in stage 2) names that file
     (`vae_from`) instead of copying it, when the stage-1 file is a repo-relative path that exists: 0.6 MB less."""
@@ -74,11 +83,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--deploy-only", action="store_true", help="drop the critics too (plays, evaluates, exports)")
     p.add_argument("--int8", action="store_true", help="with --deploy-only: Linear weights as int8, one float16 scale "
                    "per row (half the file: a comparison row's weights, so the table's rows fit the tree)")
+    p.add_argument("--int8-critics", action="store_true", help="the critics alone as int8: the file trains on from "
+                   "them, and acts exactly as the float16 file does")
     p.add_argument("--root", type=Path, default=POLICIES_DIR, help="the policies folder (default resources/policies)")
     p.add_argument("--card")
     p.add_argument("--num-envs", type=int, default=4096)
     p.add_argument("--steps-per-env", type=int, default=21)
     p.add_argument("--git-commit", help="the commit the run trained at (default: HEAD)")
+    p.add_argument("--date", help="the day the run trained (default: today; a reshipped file keeps its own)")
     args = p.parse_args(argv)
     out = destination(args.method, args.stage, args.root)
     if args.print_dest:
@@ -87,10 +99,14 @@ def main(argv: list[str] | None = None) -> None:
     if args.checkpoint is None or args.card is None:
         p.error("give the checkpoint and --card (the card it trained on)")
     if args.int8 and not args.deploy_only:
-        p.error("--int8 needs --deploy-only: a file that trains on keeps its weights in float16")
+        p.error("--int8 needs --deploy-only: a file that trains on keeps its actors in float16 (--int8-critics "
+                "quantizes its critics)")
+    if args.int8_critics and args.deploy_only:
+        p.error("--int8-critics keeps the critics a --deploy-only file drops: give one of the two")
     state = load_checkpoint(args.checkpoint, map_location="cpu")  # an int8 file is read back as float32
     out.parent.mkdir(parents=True, exist_ok=True)
     shipped = share_vae(strip(state, args.deploy_only))
+    shipped = quantize_critics(shipped) if args.int8_critics else shipped
     atomic_save(quantize_int8(shipped) if args.int8 else shipped, out)
     manifest_path = out.parent / "manifest.json"
     manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {}
@@ -99,8 +115,9 @@ def main(argv: list[str] | None = None) -> None:
     manifest[f"stage{args.stage}"] = {
         "file": out.name, "format": state.get("format"), "iterations": int(state["iter"]),
         "env_steps": int(state["iter"]) * args.num_envs * args.steps_per_env, "num_envs": args.num_envs,
-        "date": datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
+        "date": args.date or datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
         "size_bytes": out.stat().st_size, "deploy_only": args.deploy_only, "int8": args.int8,
+        **({"int8_critics": True} if args.int8_critics else {}),
     }
     tau = state.get("tau", state.get("vae_tau"))  # MBC's gate threshold; a single-policy method has none
     if tau is not None:

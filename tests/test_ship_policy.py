@@ -97,7 +97,7 @@ def test_a_stage2_file_names_its_stage1_files_vae_instead_of_copying_it(tmp_path
 def test_int8_halves_a_deploy_only_file_and_plays_within_half_a_step(tmp_path):
     from mbc_rl.controller import load_controller
 
-    shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"  # float16, critics kept
+    shipped = Path(__file__).resolve().parents[1] / "resources/policies/go2_mbc/stage2.pt"  # float16 actors, int8 critics
     sizes = {}
     for int8 in (False, True):
         root = tmp_path / ("int8" if int8 else "float16")
@@ -133,3 +133,47 @@ def test_int8_keeps_an_all_zero_row_zero_and_finite():
     back = dequantize_int8(quantize_int8({"w": w}))["w"]
     assert torch.isfinite(back).all() and torch.equal(back[1], torch.zeros(512))
     assert torch.all((back - w).abs() <= 0.5 * w.abs().amax(dim=1, keepdim=True) / 127 + 1e-6)
+
+
+def test_int8_critics_quantize_the_critics_alone_and_the_file_trains_on(tmp_path):
+    from mbc_rl.checkpoint import dequantize_int8
+
+    repo = Path(__file__).resolve().parents[1]
+    ckpt = tmp_path / "model.pt"
+    full = load_checkpoint(repo / "resources/policies/go2_mbc/stage2.pt")
+    torch.save({k: v for k, v in full.items() if k != "vae_from"}, ckpt)
+    sizes = {}
+    for flag in ([], ["--int8-critics"]):
+        root = tmp_path / ("int8" if flag else "float16")
+        ship_policy.main([str(ckpt), "--method", "mbc_no_reg", "--stage", "2", "--card", "cpu", *flag,
+                          "--root", str(root)])
+        sizes[bool(flag)] = (root / "mbc_no_reg" / "stage2.pt").stat().st_size
+    out = tmp_path / "int8" / "mbc_no_reg" / "stage2.pt"
+    raw = torch.load(out, weights_only=False)
+    for agent in ("blind", "percep"):
+        assert raw[agent]["critic_state_dict"]["mlp.0.weight"]["int8_rows"].dtype == torch.int8
+        assert raw[agent]["actor_state_dict"]["mlp.0.weight"].dtype == torch.float16  # the actors act as before
+    plain = load_checkpoint(tmp_path / "float16" / "mbc_no_reg" / "stage2.pt")
+    back = load_checkpoint(out)
+    for agent in ("blind", "percep"):
+        assert all(torch.equal(back[agent]["actor_state_dict"][k], w)
+                   for k, w in plain[agent]["actor_state_dict"].items())
+        critic = back[agent]["critic_state_dict"]
+        assert critic.keys() == plain[agent]["critic_state_dict"].keys()
+        assert not torch.equal(critic["mlp.0.weight"], plain[agent]["critic_state_dict"]["mlp.0.weight"].float())
+    assert torch.equal(dequantize_int8(raw["blind"]["critic_state_dict"]["mlp.0.weight"]),
+                       back["blind"]["critic_state_dict"]["mlp.0.weight"])
+    assert sizes[True] < sizes[False] - 0.4e6  # two critics of 0.68 MB each, halved
+    assert json.loads((out.parent / "manifest.json").read_text())["stage2"]["int8_critics"] is True
+    with pytest.raises(SystemExit):  # a deploy-only file has no critics to quantize
+        ship_policy.main([str(ckpt), "--method", "mbc_no_reg", "--stage", "2", "--card", "cpu", "--int8-critics",
+                          "--deploy-only", "--root", str(tmp_path)])
+
+
+def test_the_shipped_mbc_files_hold_int8_critics_and_float16_actors():
+    repo = Path(__file__).resolve().parents[1]
+    stage1 = torch.load(repo / "resources/policies/go2_mbc/stage1.pt", weights_only=False)
+    stage2 = torch.load(repo / "resources/policies/go2_mbc/stage2.pt", weights_only=False)
+    for agent in (stage1, stage2["blind"], stage2["percep"]):
+        assert agent["critic_state_dict"]["mlp.0.weight"]["int8_rows"].dtype == torch.int8
+        assert agent["actor_state_dict"]["mlp.0.weight"].dtype == torch.float16

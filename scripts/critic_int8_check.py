@@ -1,0 +1,83 @@
+"""How far a stage-2 file's int8 critics (`ship_policy.py --int8-critics`) move the values its float16 critics give,
+on the states the shipped controller visits:
+
+    python scripts/critic_int8_check.py FLOAT16_FILE INT8_CRITICS_FILE [--terrains stairs discrete] [--num-envs 64]
+
+The first file's controller walks each play terrain (map on); every visited state goes through both files' critics
+(blind and perceptive). Prints JSON: per terrain and agent, the values' mean and spread and the mean and largest
+absolute difference between the two files.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import torch
+from torch import nn
+
+from mbc_rl.checkpoint import load_checkpoint
+from mbc_rl.controller import load_controller
+from mbc_rl.obs_layout import BLIND_ACTION, PERCEP_ACTION
+from mbc_rl.rollout import make_protocol_env, play_terrain
+
+
+def critic_net(state_dict: dict) -> nn.Sequential:
+    """The critic MLP (rsl-rl MLPModel's `mlp.<k>` Linear layers, ELU between) from its state dict, in float32."""
+    weights = sorted(int(k.split(".")[1]) for k in state_dict if k.endswith(".weight"))
+    layers: list[nn.Module] = []
+    for i, k in enumerate(weights):
+        w = state_dict[f"mlp.{k}.weight"].float()
+        linear = nn.Linear(w.shape[1], w.shape[0])
+        linear.weight.data, linear.bias.data = w, state_dict[f"mlp.{k}.bias"].float()
+        layers += [linear] + ([nn.ELU()] if i < len(weights) - 1 else [])
+    return nn.Sequential(*layers).eval()
+
+
+@torch.no_grad()
+def visited_critic_obs(path: str, terrain: str, num_envs: int, steps: int, groups: list[str]) -> torch.Tensor:
+    """[steps * num_envs, D] critic inputs along the file's own rollout: both agents' actions of the step before,
+    zero after a reset (mbc_rl/obs_layout.py)."""
+    env = make_protocol_env("go2_mbc", num_envs, "cpu", play_terrain(terrain), steps)
+    controller = load_controller(path, "cpu")
+    obs = env.get_observations()
+    controller.begin(num_envs)
+    last = {a: torch.zeros(num_envs, env.num_actions) for a in (PERCEP_ACTION, BLIND_ACTION)}
+    rows = []
+    for _ in range(steps):
+        out = controller.act(obs)
+        parts = {**dict(obs.items()), **last}
+        rows.append(torch.cat([parts[g].reshape(num_envs, -1).float() for g in groups], dim=1))
+        obs, _, dones, _ = env.step(out.actions)
+        controller.reset_envs(dones)
+        alive = (~dones.bool()).float().unsqueeze(1)
+        last = {PERCEP_ACTION: out.a_percep * alive, BLIND_ACTION: out.a_blind * alive}
+    return torch.cat(rows)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("float16_file")
+    p.add_argument("int8_critics_file")
+    p.add_argument("--terrains", nargs="+", default=["stairs", "discrete"])
+    p.add_argument("--num-envs", type=int, default=64)
+    p.add_argument("--steps", type=int, default=300)
+    args = p.parse_args(argv)
+    ref, quant = load_checkpoint(args.float16_file, "cpu"), load_checkpoint(args.int8_critics_file, "cpu")
+    groups = ref["train_cfg"]["obs_groups"]["critic"]
+    report = {}
+    for terrain in args.terrains:
+        x = visited_critic_obs(args.float16_file, terrain, args.num_envs, args.steps, groups)
+        for agent in ("blind", "percep"):
+            with torch.no_grad():
+                v = critic_net(ref[agent]["critic_state_dict"])(x).squeeze(1)
+                d = (v - critic_net(quant[agent]["critic_state_dict"])(x).squeeze(1)).abs()
+            report[f"{terrain}/{agent}"] = {"states": len(x), "value_mean": round(v.mean().item(), 4),
+                                            "value_std": round(v.std().item(), 4),
+                                            "abs_diff_mean": round(d.mean().item(), 5),
+                                            "abs_diff_max": round(d.max().item(), 5)}
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
