@@ -42,7 +42,9 @@ done
 run() {  # run V: run V with its own ENV_SET (AB_<V>) and TRAIN_SET (the shared one + TRAIN_<V>)
   local up=${1^^} env_var train_var shared=${TRAIN_SET:-} own
   env_var=AB_$up; train_var=TRAIN_$up; own=${!train_var:-}
-  cd "$LOG/tree_$1" && env $(own_vars "$1") ENV_SET="${!env_var}" TRAIN_SET="$shared${shared:+${own:+ }}$own" SHIP=$ship \
+  # its own tree first on the path: scripts/ship_policy.py imports mbc_rl from there, so it ships into the copy's
+  # resources/ (two runs of one method would otherwise ship into the same file of the root tree)
+  cd "$LOG/tree_$1" && env $(own_vars "$1") PYTHONPATH="$LOG/tree_$1${PYTHONPATH:+:$PYTHONPATH}" ENV_SET="${!env_var}" TRAIN_SET="$shared${shared:+${own:+ }}$own" SHIP=$ship \
     OUT="$OUT/$1" LOG_DIR="$LOG/$1" GIT_COMMIT="${GIT_COMMIT:-unknown}" bash scripts/device_train.sh 2>&1 | sed -u "s/^/[$1] /"
 }
 pids=()

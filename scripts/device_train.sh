@@ -119,7 +119,7 @@ if [ "${SHIP:-1}" = 1 ]; then  # SHIP=0 (device_ab.sh with 3-4 runs): the checkp
       && cp "$(python scripts/ship_policy.py --method "$METHOD" --stage "$stage" --print-dest)" "$OUT/"
   done
   manifest=$(dirname "$(python scripts/ship_policy.py --method "$METHOD" --stage "$([ -n "$EXP2" ] && echo 2 || echo 1)" --print-dest)")/manifest.json
-  [ -f "$manifest" ] && cp "$manifest" "$OUT/"
+  [ -f "$manifest" ] && cp "$manifest" "$OUT/" && echo "device_train.sh: shipped beside $manifest"
 fi
 
 if [ "${EVAL:-0}" = 1 ]; then

@@ -72,6 +72,15 @@ def test_ab_gives_each_run_its_settings_and_keeps_the_return_to_eight_files(tmp_
     assert files == expected  # 3-4 runs ship nothing (SHIP=0): checkpoint + results.tgz each, 8 files at most
 
 
+def test_ab_runs_ship_into_their_own_trees_not_the_root(tmp_path):
+    # two runs of one method would otherwise write (and return) the same resources/ file of the tree they came from
+    result = ab(tmp_path, DEVICE="cpu", AB_A="seed=1", AB_B="seed=2")
+    assert result.returncode == 0, result.stderr
+    for v in "ab":
+        own = tmp_path / "runs" / f"tree_{v}" / "resources" / "policies" / "go2_mbc" / "manifest.json"
+        assert f"[{v}] device_train.sh: shipped beside {own}" in result.stdout
+
+
 def test_ab_of_two_shipped_stage2_runs_returns_their_weights_not_their_resumable_parts(tmp_path):
     # what two shipped stage-2 runs leave: weights, 2 checkpoint parts named by the run's experiment (results.tgz
     # and manifest follow); an ablation's parts are go2_<method>.pt.part_*, not MBC's go2_mbc_stage2.pt.part_*
