@@ -18,7 +18,9 @@ def test_the_blind_actor_is_the_stage1_one_and_the_rest_is_stage2s(tmp_path):
 
     out = tmp_path / "swapped.pt"
     assert swap_blind_agent.main([str(STAGE2), str(STAGE1), "--out", str(out)]) == 0
-    s1, s2 = (torch.load(p, weights_only=False) for p in (STAGE1, STAGE2))
+    from mbc_rl.checkpoint import load_checkpoint  # as the script reads them: the int8 critics as float32
+
+    s1, s2 = (load_checkpoint(p) for p in (STAGE1, STAGE2))
     swapped = torch.load(out, weights_only=False)
     for key, value in s1["actor_state_dict"].items():
         assert torch.equal(swapped["blind"]["actor_state_dict"][key], value)
