@@ -12,7 +12,8 @@ stage-1 file's (stage 2 keeps the VAE frozen) names that file instead of copying
 again: Linear weights as int8 with a float16 scale per row, which `mbc_rl.checkpoint.load_checkpoint` turns back into
 float32 (a comparison row's file; docs/DESIGN.md gives the measured effect on the protocol). --int8-critics quantizes
 the critics alone: they never act, they only warm-start a fine-tune, so every measured number (the actors', the VAE's)
-stays the float16 file's, in 0.3 MB less per critic (MBC's shipped files; DESIGN, "Shipped weights"). The file keeps the
+stays the float16 file's, in 0.3 MB less per critic (MBC's shipped files; DESIGN, "The comparison methods", "The
+table"). The file keeps the
 checkpoint's format, so `load_blind_agent`, `--stage1-checkpoint` and `load_mbc_policy` read it as they
 read a full checkpoint (load_state_dict casts the float16 tensors back to the models' float32).
 """
@@ -117,7 +118,7 @@ def main(argv: list[str] | None = None) -> None:
         "env_steps": int(state["iter"]) * args.num_envs * args.steps_per_env, "num_envs": args.num_envs,
         "date": args.date or datetime.date.today().isoformat(), "git_commit": commit, "card": args.card,
         "size_bytes": out.stat().st_size, "deploy_only": args.deploy_only, "int8": args.int8,
-        **({"int8_critics": True} if args.int8_critics else {}),
+        "int8_critics": args.int8_critics,
     }
     tau = state.get("tau", state.get("vae_tau"))  # MBC's gate threshold; a single-policy method has none
     if tau is not None:
