@@ -14,30 +14,32 @@ import argparse
 import json
 
 import torch
-from torch import nn
+from tensordict import TensorDict
 
-from mbc_rl.checkpoint import load_checkpoint
+from mbc_rl.checkpoint import load_checkpoint, zero_obs
 from mbc_rl.controller import load_controller
 from mbc_rl.obs_layout import BLIND_ACTION, PERCEP_ACTION
 from mbc_rl.rollout import make_protocol_env, play_terrain
+from rsl_rl.utils import resolve_class
 
 
-def critic_net(state_dict: dict) -> nn.Sequential:
-    """The critic MLP (rsl-rl MLPModel's `mlp.<k>` Linear layers, ELU between) from its state dict, in float32."""
-    weights = sorted(int(k.split(".")[1]) for k in state_dict if k.endswith(".weight"))
-    layers: list[nn.Module] = []
-    for i, k in enumerate(weights):
-        w = state_dict[f"mlp.{k}.weight"].float()
-        linear = nn.Linear(w.shape[1], w.shape[0])
-        linear.weight.data, linear.bias.data = w, state_dict[f"mlp.{k}.bias"].float()
-        layers += [linear] + ([nn.ELU()] if i < len(weights) - 1 else [])
-    return nn.Sequential(*layers).eval()
+def critics(state: dict) -> dict[str, torch.nn.Module]:
+    """Each agent's critic as training built it (its rsl-rl class and obs groups from the file's config)."""
+    cfg = state["train_cfg"]
+    obs = zero_obs({**state["obs_shapes"], PERCEP_ACTION: (state["num_actions"],),
+                    BLIND_ACTION: (state["num_actions"],)}, "cpu")
+    nets = {}
+    for agent, agent_cfg in (("blind", cfg), ("percep", cfg["percep"])):
+        critic_class, critic_cfg = resolve_class(agent_cfg["critic"])
+        nets[agent] = critic_class(obs, agent_cfg["obs_groups"], "critic", 1, **critic_cfg).eval()
+        nets[agent].load_state_dict(state[agent]["critic_state_dict"])
+    return nets
 
 
 @torch.no_grad()
-def visited_critic_obs(path: str, terrain: str, num_envs: int, steps: int, groups: list[str]) -> torch.Tensor:
-    """[steps * num_envs, D] critic inputs along the file's own rollout: both agents' actions of the step before,
-    zero after a reset (mbc_rl/obs_layout.py)."""
+def visited_critic_obs(path: str, terrain: str, num_envs: int, steps: int) -> TensorDict:
+    """[steps * num_envs] observations along the file's own rollout, with both agents' actions of the step before
+    (zero after a reset, mbc_rl/obs_layout.py): what the critics read."""
     env = make_protocol_env("go2_mbc", num_envs, "cpu", play_terrain(terrain), steps)
     controller = load_controller(path, "cpu")
     obs = env.get_observations()
@@ -46,8 +48,7 @@ def visited_critic_obs(path: str, terrain: str, num_envs: int, steps: int, group
     rows = []
     for _ in range(steps):
         out = controller.act(obs)
-        parts = {**dict(obs.items()), **last}
-        rows.append(torch.cat([parts[g].reshape(num_envs, -1).float() for g in groups], dim=1))
+        rows.append(TensorDict({**dict(obs.items()), **last}, batch_size=[num_envs]))
         obs, _, dones, _ = env.step(out.actions)
         controller.reset_envs(dones)
         alive = (~dones.bool()).float().unsqueeze(1)
@@ -63,15 +64,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--num-envs", type=int, default=64)
     p.add_argument("--steps", type=int, default=300)
     args = p.parse_args(argv)
-    ref, quant = load_checkpoint(args.float16_file, "cpu"), load_checkpoint(args.int8_critics_file, "cpu")
-    groups = ref["train_cfg"]["obs_groups"]["critic"]
+    ref, quant = (critics(load_checkpoint(f, "cpu")) for f in (args.float16_file, args.int8_critics_file))
     report = {}
     for terrain in args.terrains:
-        x = visited_critic_obs(args.float16_file, terrain, args.num_envs, args.steps, groups)
+        x = visited_critic_obs(args.float16_file, terrain, args.num_envs, args.steps)
         for agent in ("blind", "percep"):
             with torch.no_grad():
-                v = critic_net(ref[agent]["critic_state_dict"])(x).squeeze(1)
-                d = (v - critic_net(quant[agent]["critic_state_dict"])(x).squeeze(1)).abs()
+                v = ref[agent](x).squeeze(1)
+                d = (v - quant[agent](x).squeeze(1)).abs()
             report[f"{terrain}/{agent}"] = {"states": len(x), "value_mean": round(v.mean().item(), 4),
                                             "value_std": round(v.std().item(), 4),
                                             "abs_diff_mean": round(d.mean().item(), 5),
