@@ -275,7 +275,7 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"{args.device} ({result['card']}), seed {args.seed}, {result['seconds']:.0f} s; the methods: "
         f"docs/DESIGN.md, \"The comparison methods\". iterations: the file's count (MBC and its ablations: stage 2's, "
         f"each from the same stage-1 file, whose blind agent w/o pre-training resets; a rival: its training's, of a "
-        f"{BUDGET}-iteration budget).\n\n{table}\n\n    {command}\n")
+        f"{BUDGET}-iteration budget; RMA: its phase 2's, {BUDGET // 2} a phase).\n\n{table}\n\n    {command}\n")
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
     return result
