@@ -6,6 +6,7 @@ writes the comparison table that scripts/write_results.py includes; plot_runs dr
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import subprocess
 import sys
@@ -142,10 +143,12 @@ def test_a_bad_method_or_stage_is_a_clear_error(capsys):
         get_method("rma2")
 
 
-def test_the_methods_table_and_its_results_section(runs, tmp_path, one_thread):
+def test_the_methods_table_and_its_results_section(runs, tmp_path, one_thread, monkeypatch):
     from mbc_rl.eval import main as eval_main
     from scripts.write_results import write_results
 
+    # every method ships a file now: one without (rma here) must still read "not trained"
+    monkeypatch.setitem(METHODS, "rma", dataclasses.replace(METHODS["rma"], shipped="rma/not_shipped.pt"))
     with contextlib.redirect_stdout(io.StringIO()):
         result = eval_main(["--protocol", "perception-failure", "--methods", "all", "--checkpoints",
                             f"baseline={runs['baseline', 1]}", "--num-envs", "1", "--steps", "2", "--out",
@@ -155,6 +158,7 @@ def test_the_methods_table_and_its_results_section(runs, tmp_path, one_thread):
     assert rows["rma"]["checkpoint"] is None and set(rows["baseline"]["layouts"]) == {"up", "down", "discrete"}
     md = (tmp_path / "methods_perception_failure.md").read_text()
     assert "| `rma` | RMA | - | not trained (0 %) | not trained (100 %) | not trained (81 %) | not trained (8.20) |" in md
+    assert "RMA: its phase 2's" in md  # RMA's count is one phase's, not its whole training
     no_vae = next(line for line in md.splitlines() if line.startswith("| `mbc_no_vae` | - | "))  # no paper row
     shipped_iter = torch.load(rows["mbc_no_vae"]["checkpoint"], weights_only=False)["iter"]
     assert no_vae.startswith(f"| `mbc_no_vae` | - | {shipped_iter} | ") and no_vae.endswith(" (-) |")
