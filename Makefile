@@ -23,7 +23,7 @@ test: $(VENV)/.installed
 bench: $(VENV)/.installed
 	$(PY) -m envs.bench --task go2_flat --num-envs 64 --device cpu
 
-# docs/RESULTS.md for the shipped controller: both paper protocols, the drop-at-5 s plays (both agents, blind agent alone; lower stair risers) the exported controller in C MuJoCo (sim-to-sim), the blind agent alone under perception failure and the comparison table of every method, on the CPU (37 min on a 2-core AMD EPYC with eight trained methods, 50 on the slower machine before)
+# docs/RESULTS.md for the shipped controller: both paper protocols, the drop-at-5 s plays (both agents, blind agent alone; lower stair risers) the exported controller in C MuJoCo (sim-to-sim), the blind agent alone under perception failure and the comparison table of every method, on the CPU (53 min on a 2-core AMD EPYC with all nine methods trained, 37 with eight on a faster day)
 POLICY ?= resources/policies/go2_mbc/stage2.pt
 # the stage-1 blind agent alone, under the same perception-failure protocol (it owns the stairs in MBC)
 BLIND ?= resources/policies/go2_mbc/stage1.pt
