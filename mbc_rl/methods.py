@@ -48,6 +48,11 @@ class Method:
     train_cfg: Callable[[str, int], object]  # (task, stage) -> its training config
     paper_row: str | None = None  # its row in the paper's comparison table, if it has one
     shipped: str = ""  # resources/policies/<dir>/<file> of its deployable checkpoint
+    deploys: tuple[int, ...] = ()  # the stages whose files play and evaluate; () = every stage it trains
+
+    @property
+    def deployable_stages(self) -> tuple[int, ...]:
+        return self.deploys or self.stages
 
     def env_stage(self, stage: int, cfg) -> int:
         """The terrain mix (configs/go2_mbc.py) a stage trains on: MBC's by stage, a rival's stage 2 always."""
@@ -68,7 +73,8 @@ METHODS: dict[str, Method] = {m.name: m for m in [  # the order of the paper's c
     Method("mbc_no_reg", "MBC stage 2 without the cooperation penalty (lambda_a = 0)", "mbc", (2,),
            _ablation("mbc_no_reg"), "Ours w/o Regularizer", "mbc_no_reg/stage2.pt"),
     Method("rma", "RMA: privileged encoder (phase 1, --stage 1), adaptation module (phase 2, --stage 2); map to the "
-           "policy", "policy", MBC_STAGES, _rival("rma"), "RMA", "rma/stage2.pt"),
+           "policy", "policy", MBC_STAGES, _rival("rma"), "RMA", "rma/stage2.pt",
+           deploys=(2,)),  # phase 1's policy reads the privileged observations: no robot has them
     Method("mlith", "MLith: a GRU actor on proprioception and the height map", "policy", (1,), _rival("mlith"),
            "MLith", "mlith/policy.pt"),
     Method("dual_history", "Dual-History: short and long proprio histories apart, plus the height map", "policy",

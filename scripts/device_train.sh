@@ -31,9 +31,10 @@ set -u
 S1=${S1:-0}; S2=${S2:-0}; N=${NUM_ENVS:-4096}; LOG=${LOG_DIR:-runs}; SAVE=${SAVE_INTERVAL:-20}; DEV=${DEVICE:-cuda}
 OUT=${OUT:-out}; RES=$(mktemp -d)/results; mkdir -p "$RES" "$LOG" "$OUT"  # results/ reaches $OUT as results.tgz
 TRAIN_SET=${TRAIN_SET:-}; METHOD=${METHOD:-mbc}
-# METHOD's run directories, stage 1 and 2 (its configs' experiments; "-" for a stage it does not train)
-read -r EXP1 EXP2 < <(python -c "import sys; from mbc_rl.methods import get_method; m = get_method(sys.argv[1])
-print(*[m.train_cfg('go2_mbc', k).runner.experiment_name if k in m.stages else '-' for k in (1, 2)])" "$METHOD" 2>/dev/null)
+# METHOD's run directories, stage 1 and 2 (its configs' experiments; "-" for a stage it does not train), then the
+# stages that ship (RMA's phase 1 does not: its policy reads privileged observations)
+read -r EXP1 EXP2 DEPLOYS < <(python -c "import sys; from mbc_rl.methods import get_method; m = get_method(sys.argv[1])
+print(*[m.train_cfg('go2_mbc', k).runner.experiment_name if k in m.stages else '-' for k in (1, 2)], *m.deployable_stages)" "$METHOD" 2>/dev/null)
 [ -n "${EXP2:-}" ] || { echo "device_train.sh: METHOD=$METHOD is not a method of train.py (mbc_rl/methods.py)" >&2; exit 2; }
 [ "$EXP1" = - ] && EXP1=""; [ "$EXP2" = - ] && EXP2=""
 for k in 1 2; do
@@ -113,6 +114,7 @@ card=$( (nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null || echo c
 commit=${GIT_COMMIT:-$(git rev-parse --short HEAD 2>/dev/null || echo unknown)}  # the device copy's .git can lag
 if [ "${SHIP:-1}" = 1 ]; then  # SHIP=0 (device_ab.sh with 3-4 runs): the checkpoint alone, shipped here later
   trained | while read -r stage ckpt; do  # package only what this call trained
+    [[ " $DEPLOYS " == *" $stage "* ]] || { echo "device_train.sh: METHOD=$METHOD stage $stage does not deploy: not shipped (its checkpoint stays under $LOG)"; continue; }
     # MBC's files train on: float16 actors, int8 critics; a comparison row: no critics, int8 (tree < 12 MB)
     deploy=(--int8-critics); [ "$METHOD" = mbc ] || deploy=(--deploy-only --int8)
     python scripts/ship_policy.py "$ckpt" --method "$METHOD" --stage "$stage" "${deploy[@]}" --card "$card" --num-envs "$N" --git-commit "$commit" </dev/null \

@@ -111,3 +111,19 @@ def test_train_names_a_method_and_its_stages(tmp_path, method, stages, error):
                                  "METHOD": method, **stages})
     assert result.returncode == 2 and error in result.stderr
     assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())  # nothing trained
+
+
+def test_train_ships_no_stage_that_does_not_deploy(tmp_path):
+    # RMA's phase 1 reads privileged observations: its checkpoint stays for phase 2, no stage1.pt ships
+    from mbc_rl.methods import get_method
+
+    exp1 = get_method("rma").train_cfg("go2_mbc", 1).runner.experiment_name
+    run = tmp_path / "runs" / exp1 / "9999-12-31_23-59-59"  # sorts after the run the 1 s of training starts
+    run.mkdir(parents=True)
+    (run / "model_5.pt").write_bytes(b"x")
+    result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=120,
+                            env={**SCRIPT_ENV, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
+                                 "METHOD": "rma", "S1": "1", "DEVICE": "cpu", "SNAPSHOT_S": "1"})
+    assert result.returncode == 0, result.stderr
+    assert "METHOD=rma stage 1 does not deploy: not shipped" in result.stdout
+    assert not (tmp_path / "out" / "stage1.pt").exists() and (tmp_path / "out" / f"{exp1}.pt").exists()

@@ -15,7 +15,7 @@ from mbc_rl.checkpoint import load_checkpoint  # noqa: E402
 @pytest.mark.parametrize("method, stage, relative", [("mbc", 1, "go2_mbc/stage1.pt"), ("mbc", 2, "go2_mbc/stage2.pt"),
                                                       ("mbc_no_reg", 2, "mbc_no_reg/stage2.pt"),
                                                       ("baseline", 1, "baseline/policy.pt"),
-                                                      ("rma", 1, "rma/stage1.pt"), ("rma", 2, "rma/stage2.pt")])
+                                                      ("rma", 2, "rma/stage2.pt")])
 def test_each_method_ships_to_the_file_eval_reads(tmp_path, method, stage, relative):
     from mbc_rl.methods import get_method
 
@@ -27,6 +27,11 @@ def test_each_method_ships_to_the_file_eval_reads(tmp_path, method, stage, relat
 def test_a_stage_the_method_does_not_train_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match="mbc_no_reg trains stage 2, not 1"):
         ship_policy.destination("mbc_no_reg", 1, tmp_path)
+
+
+def test_a_stage_that_does_not_deploy_ships_nothing(tmp_path):
+    with pytest.raises(SystemExit, match="rma's stage 1 does not deploy"):  # RMA's phase 1 needs privileged obs
+        ship_policy.destination("rma", 1, tmp_path)
 
 
 def test_a_single_policy_checkpoint_ships_without_optimizer_or_tau(tmp_path):
