@@ -39,8 +39,8 @@ def destination(method_name: str, stage: int, root: Path = POLICIES_DIR) -> Path
         raise SystemExit(f"ship_policy: --method {method_name} trains stage {' or '.join(map(str, method.stages))}, "
                          f"not {stage}")
     if stage not in method.deployable_stages:
-        raise SystemExit(f"ship_policy: --method {method_name}'s stage {stage} does not deploy (it reads privileged "
-                         f"observations), so nothing ships; its run's checkpoint is what stage "
+        raise SystemExit(f"ship_policy: --method {method_name}'s stage {stage} does not deploy (its `deploys`, "
+                         f"mbc_rl/methods.py), so nothing ships; its run's checkpoint is what stage "
                          f"{method.deployable_stages[-1]} starts from")
     shipped = method.shipped_checkpoint(root)
     return shipped if stage == method.stages[-1] else shipped.with_name(f"stage{stage}.pt")
