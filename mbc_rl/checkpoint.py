@@ -13,6 +13,7 @@ A comparison method's checkpoint (`POLICY_FORMAT`) holds rsl-rl PPO's keys of it
 from __future__ import annotations
 
 import datetime
+import hashlib
 import os
 import re
 import tempfile
@@ -55,7 +56,7 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
     """Load a checkpoint dict (it holds configs and optimizer states, hence weights_only=False); int8 weights (a
     comparison row's shipped file, `quantize_int8`) come back as float32, and a VAE named by `vae_from` (a shipped
     stage-2 file's frozen VAE is its stage-1 file's: scripts/ship_policy.py) comes back as that file's
-    `vae_state_dict`."""
+    `vae_state_dict`, checked against the fingerprint it shipped with (`vae_sha`, where the file has one)."""
     state = dequantize_int8(torch.load(path, map_location=map_location, weights_only=False))
     if isinstance(state, dict) and "vae_from" in state and "vae_state_dict" not in state:
         source = Path(state["vae_from"])
@@ -63,8 +64,24 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
         if not source.is_file():
             raise FileNotFoundError(f"the VAE of {path} is {state['vae_from']}'s, which is missing (fix: git checkout "
                                     f"-- {state['vae_from']})")
-        state["vae_state_dict"] = load_checkpoint(source, map_location)["vae_state_dict"]
+        vae = load_checkpoint(source, map_location)["vae_state_dict"]
+        if "vae_sha" in state and vae_fingerprint(vae) != state["vae_sha"]:
+            raise ValueError(f"the VAE of {path} is {state['vae_from']}'s, but that file now holds another VAE "
+                             f"(fingerprint {vae_fingerprint(vae)}, shipped with {state['vae_sha']}): it was replaced "
+                             f"after {path} shipped (fix: restore the stage-1 file it shipped with, or reship the "
+                             "stage-1 file with scripts/ship_policy.py --vae-from, which keeps the shipped VAE)")
+        state["vae_state_dict"] = vae
     return state
+
+
+def vae_fingerprint(vae_state: dict) -> str:
+    """A VAE's tensors (names, shapes, float16 values) hashed: what a `vae_from` link checks its source against."""
+    h = hashlib.sha256()
+    for k in sorted(vae_state):
+        t = vae_state[k].detach().to("cpu", torch.float16).contiguous()
+        h.update(f"{k}{tuple(t.shape)}".encode())
+        h.update(t.view(torch.int16).numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 _INT8_KEYS = {"int8_rows", "scale"}  # one quantized matrix: int8 entries and a float16 scale per output row

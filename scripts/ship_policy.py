@@ -2,6 +2,8 @@
 
     python scripts/ship_policy.py CKPT --stage 1 --card "NVIDIA H100 80GB HBM3" --num-envs 4096
     python scripts/ship_policy.py CKPT --method baseline --stage 1 --card ...    # a comparison method's run
+    python scripts/ship_policy.py CKPT --stage 1 --vae-from resources/policies/go2_mbc/stage1.pt --card ...
+        # a blind-agent fine-tune: its actor and critic, the shipped VAE and tau (the stage-2 files name that VAE)
 
 Writes resources/policies/go2_mbc/stage<k>.pt (another --method: its shipped file, mbc_rl/methods.py) and updates
 manifest.json beside it; --print-dest prints that path and writes nothing. --deploy-only also drops the critics: the
@@ -28,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from mbc_rl.checkpoint import atomic_save, load_checkpoint, quantize_int8
+from mbc_rl.checkpoint import atomic_save, load_checkpoint, quantize_int8, vae_fingerprint
 from mbc_rl.methods import METHODS, POLICIES_DIR, get_method
 
 
@@ -76,7 +78,25 @@ def share_vae(shipped: dict) -> dict:
     mine = shipped["vae_state_dict"]
     if theirs.keys() != mine.keys() or not all(torch.equal(mine[k], theirs[k].to(mine[k].dtype)) for k in mine):
         return shipped
-    return {**{k: v for k, v in shipped.items() if k != "vae_state_dict"}, "vae_from": source}
+    return {**{k: v for k, v in shipped.items() if k != "vae_state_dict"}, "vae_from": source,
+            "vae_sha": vae_fingerprint(mine)}
+
+
+# a stage-1 file's VAE: its weights, the tau measured on it and that measurement's statistics
+VAE_KEYS = ("vae_config", "vae_state_dict", "vae_tau", "vae_tau_paper", "vae_tau_stats", "vae_edge_tau",
+            "vae_map_grid", "vae_holdout_mask")
+
+
+def keep_vae(shipped: dict, source: dict) -> dict:
+    """`shipped` (a stage-1 file) with `source`'s VAE: a blind-agent fine-tune ships beside the stage-2 files that
+    name the shipped VAE (`vae_from`), which the fine-tune's own, still-training copy would replace under them."""
+    missing = [k for k in VAE_KEYS if k not in source]
+    if missing:
+        raise SystemExit(f"--vae-from: the file has no {', '.join(missing)} (fix: give a stage-1 file)")
+    if source["vae_config"] != shipped.get("vae_config"):
+        raise SystemExit(f"--vae-from: its VAE is {source['vae_config']}, the checkpoint's {shipped.get('vae_config')} "
+                         "(fix: give the stage-1 file this run was fine-tuned from)")
+    return {**shipped, **{k: source[k] for k in VAE_KEYS}, "vae_iter": source.get("vae_iter", source["iter"])}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -96,6 +116,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--steps-per-env", type=int, default=21)
     p.add_argument("--git-commit", help="the commit the run trained at (default: HEAD)")
     p.add_argument("--date", help="the day the run trained (default: today; a reshipped file keeps its own)")
+    p.add_argument("--vae-from", type=Path, help="stage 1: keep this stage-1 file's VAE and tau (the shipped "
+                   "stage1.pt's, which stage-2 files name) instead of the checkpoint's")
     args = p.parse_args(argv)
     out = destination(args.method, args.stage, args.root)
     if args.print_dest:
@@ -108,7 +130,11 @@ def main(argv: list[str] | None = None) -> None:
                 "quantizes its critics)")
     if args.int8_critics and args.deploy_only:
         p.error("--int8-critics keeps the critics a --deploy-only file drops: give one of the two")
+    if args.vae_from and args.stage != 1:
+        p.error("--vae-from is for a stage-1 file (a stage-2 file names its stage-1 file's VAE by itself)")
     state = load_checkpoint(args.checkpoint, map_location="cpu")  # an int8 file is read back as float32
+    if args.vae_from:  # read before the write below: it is usually the file being replaced
+        state = keep_vae(state, load_checkpoint(args.vae_from, map_location="cpu"))
     out.parent.mkdir(parents=True, exist_ok=True)
     shipped = share_vae(strip(state, args.deploy_only))
     shipped = quantize_critics(shipped) if args.int8_critics else shipped

@@ -9,7 +9,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import ship_policy  # noqa: E402
-from mbc_rl.checkpoint import load_checkpoint  # noqa: E402
+from mbc_rl.checkpoint import load_checkpoint, vae_fingerprint  # noqa: E402
 
 
 @pytest.mark.parametrize("method, stage, relative", [("mbc", 1, "go2_mbc/stage1.pt"), ("mbc", 2, "go2_mbc/stage2.pt"),
@@ -81,6 +81,7 @@ def test_a_stage2_file_names_its_stage1_files_vae_instead_of_copying_it(tmp_path
         out = tmp_path / "policies" / "mbc_no_vae" / "stage2.pt"
         state = torch.load(out, weights_only=False)
         assert "vae_state_dict" not in state and state["vae_from"] == "resources/policies/go2_mbc/stage1.pt"
+        assert state["vae_sha"] == vae_fingerprint(stage1_vae)  # checked when the file is read
         assert ("critic_state_dict" in state["blind"]) == (not deploy)
     monkeypatch.chdir(tmp_path)  # found from the repo root wherever we run
     vae = load_controller(str(out), device="cpu").vae.state_dict()
@@ -182,3 +183,39 @@ def test_the_shipped_mbc_files_hold_int8_critics_and_float16_actors():
     for agent in (stage1, stage2["blind"], stage2["percep"]):
         assert agent["critic_state_dict"]["mlp.0.weight"]["int8_rows"].dtype == torch.int8
         assert agent["actor_state_dict"]["mlp.0.weight"].dtype == torch.float16
+
+
+def test_a_stage1_fine_tune_ships_with_the_vae_the_stage2_files_name(tmp_path, capsys):
+    repo = Path(__file__).resolve().parents[1]
+    shipped = torch.load(repo / "resources/policies/go2_mbc/stage1.pt", weights_only=False)
+    tuned = {**shipped, "iter": shipped["iter"] + 10, "vae_tau": 0.5,
+             "vae_state_dict": {k: v + 1 for k, v in shipped["vae_state_dict"].items()},  # stage 1 trains it on
+             "actor_state_dict": {k: v + 1 for k, v in shipped["actor_state_dict"].items()}}
+    ckpt = tmp_path / "model.pt"
+    torch.save(tuned, ckpt)
+    root = tmp_path / "policies"
+    ship_policy.main([str(ckpt), "--stage", "1", "--card", "cpu", "--root", str(root),
+                      "--vae-from", str(repo / "resources/policies/go2_mbc/stage1.pt")])
+    out = torch.load(root / "go2_mbc" / "stage1.pt", weights_only=False)
+    assert all(torch.equal(out["vae_state_dict"][k], shipped["vae_state_dict"][k]) for k in shipped["vae_state_dict"])
+    assert out["vae_tau"] == shipped["vae_tau"] and out["vae_iter"] == shipped["iter"]
+    assert all(torch.equal(out["actor_state_dict"][k], tuned["actor_state_dict"][k].half())
+               for k in tuned["actor_state_dict"])  # the fine-tune's blind agent
+    manifest = json.loads((root / "go2_mbc" / "manifest.json").read_text())["stage1"]
+    assert manifest["iterations"] == shipped["iter"] + 10 and manifest["tau"] == shipped["vae_tau"]
+    with pytest.raises(SystemExit):
+        ship_policy.main([str(ckpt), "--stage", "2", "--card", "cpu", "--root", str(root), "--vae-from", str(ckpt)])
+    assert "--vae-from is for a stage-1 file" in capsys.readouterr().err
+
+
+def test_a_stage2_file_refuses_a_stage1_file_whose_vae_was_replaced(tmp_path):
+    repo = Path(__file__).resolve().parents[1]
+    stage1 = torch.load(repo / "resources/policies/go2_mbc/stage1.pt", weights_only=False)
+    linked = torch.load(repo / "resources/policies/go2_mbc/stage2.pt", weights_only=False)
+    (tmp_path / "s1.pt").write_bytes((repo / "resources/policies/go2_mbc/stage1.pt").read_bytes())
+    state = {**linked, "vae_from": str(tmp_path / "s1.pt"), "vae_sha": vae_fingerprint(stage1["vae_state_dict"])}
+    torch.save(state, tmp_path / "s2.pt")
+    assert "vae_state_dict" in load_checkpoint(tmp_path / "s2.pt")  # the VAE it shipped with
+    torch.save({**stage1, "vae_state_dict": {k: v + 1 for k, v in stage1["vae_state_dict"].items()}}, tmp_path / "s1.pt")
+    with pytest.raises(ValueError, match="now holds another VAE.*--vae-from"):
+        load_checkpoint(tmp_path / "s2.pt")
