@@ -198,7 +198,7 @@ def test_a_stage1_fine_tune_ships_with_the_vae_the_stage2_files_name(tmp_path, c
                       "--vae-from", str(repo / "resources/policies/go2_mbc/stage1.pt")])
     out = torch.load(root / "go2_mbc" / "stage1.pt", weights_only=False)
     assert all(torch.equal(out["vae_state_dict"][k], shipped["vae_state_dict"][k]) for k in shipped["vae_state_dict"])
-    assert out["vae_tau"] == shipped["vae_tau"] and out["vae_iter"] == shipped["iter"]
+    assert out["vae_tau"] == shipped["vae_tau"] and out["vae_iter"] == shipped.get("vae_iter", shipped["iter"])
     assert all(torch.equal(out["actor_state_dict"][k], tuned["actor_state_dict"][k].half())
                for k in tuned["actor_state_dict"])  # the fine-tune's blind agent
     manifest = json.loads((root / "go2_mbc" / "manifest.json").read_text())["stage1"]
