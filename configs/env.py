@@ -120,13 +120,16 @@ class RewardScales:
 @dataclass
 class RewardCfg:
     scales: RewardScales = field(default_factory=RewardScales)
-    # the table's sigma is 0.25; 0.15 (ours) pays the last 0.1 m/s of a 1 m/s command enough to walk it: flat 0.88 ->
-    # 0.95 m/s (docs/experiments/2026-12-22_sigma_lookahead_ab.md)
-    tracking_sigma: float = 0.15
+    # the table's sigma is 0.25; ours 0.10 with the heading frame below: a 0.85 m/s climb of a 1 m/s command costs
+    # 0.28 per second of tracking against 0.17 of penalties, so it climbs at 0.96 (0.15, base frame: 0.85) and the
+    # stair MXD goes 17.47 -> 18.98 m (docs/experiments/2026-12-24_stage1_heading_sigma.md; 0.25 -> 0.15: flat 0.88
+    # -> 0.95 m/s, 2026-12-22_sigma_lookahead_ab.md)
+    tracking_sigma: float = 0.10
     # the frame the linear-velocity command is tracked in: "base" (legged_gym) or "heading", the world velocity seen
     # from the heading target, so walking off the heading pays nothing: the paper's "will not be rewarded if they fail
-    # to follow the desired heading" (DESIGN.md, "Rewards"; needs commands.heading_command)
-    tracking_frame: str = "base"
+    # to follow the desired heading" (DESIGN.md, "Rewards"; needs commands.heading_command). Up stairs the pitched,
+    # climbing base reads ~6 % more forward speed than it makes (same record)
+    tracking_frame: str = "heading"
     soft_dof_pos_limit: float = 0.9  # fraction of the joint range counted as "inside"
     collision_force_threshold: float = 0.1  # N: a base/head contact counts above this
     stumble_ratio: float = 4.0  # |F_hor| > 4 |F_ver| ("Feet Stumble")

@@ -153,6 +153,8 @@ def main(argv: list[str] | None = None) -> None:
     tau = state.get("tau", state.get("vae_tau"))  # MBC's gate threshold; a single-policy method has none
     if tau is not None:
         manifest[f"stage{args.stage}"]["tau"] = float(tau)
+    if "blind_actor_from" in state:  # a spliced file (scripts/swap_blind_agent.py): its blind actor trained elsewhere
+        manifest[f"stage{args.stage}"]["blind_actor_from"] = state["blind_actor_from"]
     manifest_path.write_text(json.dumps(manifest, indent=2) + "\n")
     print(json.dumps(manifest[f"stage{args.stage}"]))
 

@@ -42,7 +42,8 @@ def test_a_standing_robot_is_stalled_and_each_variant_prices_it(one_thread):
 
 def test_a_variant_weighing_an_untracked_term_names_the_fix(one_thread):
     script = load_script()
-    env = make_protocol_env("go2_mbc", 1, "cpu", layouts.flat(), 5, overrides={"rewards.scales.feet_clearance": 0.0})
+    overrides = {"rewards.scales.feet_clearance": 0.0, "rewards.tracking_frame": "base"}
+    env = make_protocol_env("go2_mbc", 1, "cpu", layouts.flat(), 5, overrides=overrides)
     with pytest.raises(SystemExit, match="--set rewards.scales.feet_clearance"):
         script.variant_rewards(env, "rewards.scales.feet_clearance=-1.0")
     with pytest.raises(SystemExit, match="--set rewards.tracking_frame=heading"):

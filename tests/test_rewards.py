@@ -23,10 +23,11 @@ def make_state(**kw) -> R.RewardState:
         foot_clearance=z(4), foot_speed_xy=z(4),  # feet planted: feet_clearance (on by default) charges nothing
     )
     fields.update(kw)
+    fields.setdefault("lin_vel_heading_xy", fields["base_lin_vel"][:, :2])  # facing its heading target: frames agree
     return R.RewardState(**fields)
 
 
-CFG = RewardCfg()
+CFG = RewardCfg(tracking_frame="base")  # these states carry the base-frame velocity; the heading test builds its own
 
 
 def test_tracking_lin_vel():
