@@ -120,10 +120,11 @@ class RewardScales:
 @dataclass
 class RewardCfg:
     scales: RewardScales = field(default_factory=RewardScales)
-    # the table's sigma is 0.25; ours 0.10 with the heading frame below: a 0.85 m/s climb of a 1 m/s command costs
-    # 0.28 per second of tracking against 0.17 of penalties, so it climbs at 0.96 (0.15, base frame: 0.85) and the
-    # stair MXD goes 17.47 -> 18.98 m (docs/experiments/2026-12-24_stage1_heading_sigma.md; 0.25 -> 0.15: flat 0.88
-    # -> 0.95 m/s, 2026-12-22_sigma_lookahead_ab.md)
+    # the table's sigma is 0.25; ours 0.10 with the heading frame below. Up stairs, climbing at 1 m/s instead of 0.85
+    # costs 0.17 per second more penalties and earns 0.28 more tracking (sigma 0.15, base frame: 0.09), so the blind
+    # agent climbs at 0.96 m/s (was 0.85) and stair MXD goes 17.47 -> 18.98 m
+    # (docs/experiments/2026-12-24_stage1_heading_sigma.md; 0.25 -> 0.15: flat 0.90 -> 0.95 m/s,
+    # 2026-12-22_sigma_lookahead_ab.md)
     tracking_sigma: float = 0.10
     # the frame the linear-velocity command is tracked in: "base" (legged_gym) or "heading", the world velocity seen
     # from the heading target, so walking off the heading pays nothing: the paper's "will not be rewarded if they fail
