@@ -68,8 +68,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
         if "vae_sha" in state and vae_fingerprint(vae) != state["vae_sha"]:
             raise ValueError(f"the VAE of {path} is {state['vae_from']}'s, but that file now holds another VAE "
                              f"(fingerprint {vae_fingerprint(vae)}, shipped with {state['vae_sha']}): it was replaced "
-                             f"after {path} shipped (fix: restore the stage-1 file it shipped with, or reship the "
-                             "stage-1 file with scripts/ship_policy.py --vae-from, which keeps the shipped VAE)")
+                             f"after {path} shipped (fix: git checkout -- {state['vae_from']}, and ship a fine-tune over "
+                             f"it with scripts/ship_policy.py --vae-from {state['vae_from']}, which keeps this VAE)")
         state["vae_state_dict"] = vae
     return state
 

@@ -217,5 +217,5 @@ def test_a_stage2_file_refuses_a_stage1_file_whose_vae_was_replaced(tmp_path):
     torch.save(state, tmp_path / "s2.pt")
     assert "vae_state_dict" in load_checkpoint(tmp_path / "s2.pt")  # the VAE it shipped with
     torch.save({**stage1, "vae_state_dict": {k: v + 1 for k, v in stage1["vae_state_dict"].items()}}, tmp_path / "s1.pt")
-    with pytest.raises(ValueError, match="now holds another VAE.*--vae-from"):
+    with pytest.raises(ValueError, match="now holds another VAE.*git checkout --.*--vae-from"):
         load_checkpoint(tmp_path / "s2.pt")
