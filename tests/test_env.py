@@ -335,7 +335,8 @@ def test_the_heading_frame_measures_progress_along_the_heading_target():
     env.heading_target[:] = torch.tensor([0.0, math.pi / 2])  # +x and +y
     env.sim.qvel[:, 0:2] = torch.tensor([[0.6, 0.0], [0.6, 0.0]])  # both move along world +x
     torch.testing.assert_close(env.lin_vel_in_heading_frame(), torch.tensor([[0.6, 0.0], [0.0, -0.6]]), atol=1e-6, rtol=0)
-    assert env._reward_state().lin_vel_heading_xy is not None and flat_env(1)._reward_state().lin_vel_heading_xy is None
+    base = flat_env(1, **{"rewards.tracking_frame": "base"})  # computed only where the reward tracks it
+    assert env._reward_state().lin_vel_heading_xy is not None and base._reward_state().lin_vel_heading_xy is None
     with pytest.raises(ValueError, match="heading_command"):
         flat_env(1, **{"rewards.tracking_frame": "heading", "commands.heading_command": False})
 
