@@ -65,9 +65,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device | 
             raise FileNotFoundError(f"the VAE of {path} is {state['vae_from']}'s, which is missing (fix: git checkout "
                                     f"-- {state['vae_from']})")
         vae = load_checkpoint(source, map_location)["vae_state_dict"]
-        if "vae_sha" in state and vae_fingerprint(vae) != state["vae_sha"]:
+        found = vae_fingerprint(vae) if "vae_sha" in state else None
+        if found is not None and found != state["vae_sha"]:
             raise ValueError(f"the VAE of {path} is {state['vae_from']}'s, but that file now holds another VAE "
-                             f"(fingerprint {vae_fingerprint(vae)}, shipped with {state['vae_sha']}): it was replaced "
+                             f"(fingerprint {found}, shipped with {state['vae_sha']}): it was replaced "
                              f"after {path} shipped (fix: git checkout -- {state['vae_from']}, and ship a fine-tune over "
                              f"it with scripts/ship_policy.py --vae-from {state['vae_from']}, which keeps this VAE)")
         state["vae_state_dict"] = vae
