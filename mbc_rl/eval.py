@@ -274,7 +274,7 @@ def main_methods(args: argparse.Namespace, argv: list[str] | None) -> dict:
         f"Each cell: ours (the paper's). {result['num_envs']} robots per layout, {result['steps']} steps, "
         f"{args.device} ({result['card']}), seed {args.seed}, {result['seconds']:.0f} s; the methods: "
         f"docs/DESIGN.md, \"The comparison methods\". iterations: the file's count (MBC and its ablations: stage 2's, "
-        f"each from the same stage-1 file, whose blind agent w/o pre-training resets; a rival: its training's, of a "
+        f"w/o pre-training's from a reset blind agent; a rival: its training's, of a "
         f"{BUDGET}-iteration budget; RMA: its phase 2's, {BUDGET // 2} a phase).\n\n{table}\n\n    {command}\n")
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)
