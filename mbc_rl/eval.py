@@ -145,9 +145,17 @@ def first_flight_end(terrain) -> float:
     return terrain.cfg.platform_size / 2 + params["num_steps"] * params["step_width"]
 
 
-def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 1000) -> dict:
+def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 1000,
+                           layout_names: list[str] | None = None) -> dict:
+    """The comparison protocol on every layout, or on `layout_names` alone (then no comparison row: it needs all)."""
+    names = list(FAILURE_LAYOUTS) if layout_names is None else layout_names
+    unknown = [n for n in names if n not in FAILURE_LAYOUTS]
+    if unknown or not names:
+        raise SystemExit(f"[eval] --layouts {','.join(names)}: unknown {unknown or 'none given'}; "
+                         f"valid: {','.join(FAILURE_LAYOUTS)}")
     out = {}
-    for name, layout in FAILURE_LAYOUTS.items():
+    for name in names:
+        layout = FAILURE_LAYOUTS[name]
         start = time.time()
         env = make_protocol_env(setup.task, num_envs, setup.device, layout(), steps, drop_step=0,
                                 overrides=setup.overrides)
@@ -168,17 +176,21 @@ def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 
         print(f"[eval] perception failure, {name}: success {100 * row['success_rate']:.1f} %, "
               f"MXD {row['mxd_m']:.2f} m", flush=True)
         del env
-    ours = (out["up"]["success_rate"] * 100, out["down"]["success_rate"] * 100, out["discrete"]["success_rate"] * 100,
-            (out["up"]["mxd_m"] + out["down"]["mxd_m"]) / 2, out["discrete"]["mxd_m"])
+    ours = None
+    if set(out) == set(FAILURE_LAYOUTS):
+        ours = dict(zip(COMPARISON_COLUMNS, (
+            out["up"]["success_rate"] * 100, out["down"]["success_rate"] * 100, out["discrete"]["success_rate"] * 100,
+            (out["up"]["mxd_m"] + out["down"]["mxd_m"]) / 2, out["discrete"]["mxd_m"])))
     return {"protocol": "perception-failure", "num_envs": num_envs, "steps": steps, "command_x": COMMAND_X,
-            "best_mxd_m": COMMAND_X * steps * traj.dt, "layouts": out, "ours": dict(zip(COMPARISON_COLUMNS, ours)),
+            "best_mxd_m": COMMAND_X * steps * traj.dt, "layouts": out, "ours": ours,
             "paper": {k: dict(zip(COMPARISON_COLUMNS, v)) for k, v in PAPER_COMPARISON.items()}}
 
 
 def perception_failure_markdown(result: dict) -> str:
     fmt = lambda v: (f"{v[0]:.0f} %", f"{v[1]:.0f} %", f"{v[2]:.0f} %", f"{v[3]:.2f}", f"{v[4]:.2f}")  # noqa: E731
-    lines = ["| Method | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 6 + "|",
-             "| **ours** | " + " | ".join(fmt(list(result["ours"].values()))) + " |"]
+    ours = ("| **ours** | " + " | ".join(fmt(list(result["ours"].values()))) + " |" if result["ours"] is not None
+            else f"| **ours** | only {', '.join(result['layouts'])} run (`--layouts`): see below |")
+    lines = ["| Method | " + " | ".join(COMPARISON_COLUMNS) + " |", "|---" * 6 + "|", ours]
     lines += [f"| paper: {name} | " + " | ".join(fmt(v)) + " |" for name, v in PAPER_COMPARISON.items()]
     n = result["num_envs"]
     lines += ["", f"| layout | success | 95 % interval ({n} robots) | MXD (m) | first flight | tilt | stuck | fault |",
@@ -298,6 +310,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="env config override, e.g. --set heightmap_noise.enabled=False (repeatable)")
     p.add_argument("--methods", default=None, metavar="all|NAME,NAME",
                    help="perception-failure: the comparison table of these methods (" + ", ".join(METHODS) + ")")
+    p.add_argument("--layouts", type=lambda v: [n.strip() for n in v.split(",") if n.strip()], default=None,
+                   metavar="NAME,NAME", help="perception-failure: run only these of " + ",".join(FAILURE_LAYOUTS)
+                   + " (e.g. one layout at the paper's 1048 robots on the CPU; the comparison row needs all three)")
     p.add_argument("--checkpoints", nargs="*", default=[], metavar="NAME=PATH",
                    help="with --methods: a method's checkpoint (default resources/policies/<method>/)")
     return p.parse_args(argv)
@@ -306,6 +321,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
+    if args.layouts is not None and (args.protocol != "perception-failure" or args.methods is not None):
+        raise SystemExit("[eval] --layouts picks perception-failure layouts of one controller (fix: --protocol "
+                         "perception-failure, without --methods)")
     if args.methods is not None:
         return main_methods(args, argv)
     controller = controller_from_args(args, "eval")
@@ -317,7 +335,7 @@ def main(argv: list[str] | None = None) -> dict:
         result = run_tough(setup, args.trials, args.envs_per_trial, args.steps or 500)
         table = tough_markdown(result)
     else:
-        result = run_perception_failure(setup, args.num_envs, args.steps or 1000)
+        result = run_perception_failure(setup, args.num_envs, args.steps or 1000, args.layouts)
         table = perception_failure_markdown(result)
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
     result.update(controller=controller.source, device=args.device, card=card_name(args.device), seed=args.seed,

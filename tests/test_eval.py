@@ -197,6 +197,25 @@ def test_both_protocols_end_to_end_on_a_tiny_setup(tiny_evals):
     assert "| 0.35 m | 0.0 % (sd 0.0) | 99.3 % | 0.30 m |" in md and "size 0.7, distance 1.3" in md
 
 
+def test_layouts_runs_only_the_named_layouts_and_leaves_the_comparison_row_out(tiny_evals, tmp_path, one_thread):
+    with contextlib.redirect_stdout(io.StringIO()):
+        pf = eval_main(["--protocol", "perception-failure", "--random-init", "--num-envs", "2", "--steps", "110",
+                        "--layouts", "down", "--out", str(tmp_path), *TINY])
+    assert set(pf["layouts"]) == {"down"} and pf["ours"] is None
+    full = tiny_evals[1]["layouts"]["down"]  # the same layout inside the full run: a part reads as the whole does
+    assert pf["layouts"]["down"]["mxd_m"] == full["mxd_m"] and pf["layouts"]["down"]["failures"] == full["failures"]
+    assert "| **ours** | only down run (`--layouts`)" in (tmp_path / "eval_perception_failure.md").read_text()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--protocol", "perception-failure", "--layouts", "up,sideways"], "valid: up,down,discrete"),
+    (["--protocol", "tough", "--layouts", "up"], "fix: --protocol perception-failure"),
+])
+def test_bad_layouts_name_the_valid_ones_or_the_fix(argv, message, tmp_path, one_thread):
+    with pytest.raises(SystemExit, match=message):
+        eval_main([*argv, "--random-init", "--num-envs", "2", "--out", str(tmp_path), *TINY])
+
+
 def test_results_md_puts_our_numbers_beside_the_papers_with_the_commands(tiny_evals, tmp_path, one_thread):
     from scripts.write_results import write_results
     from tests.test_play import TINY_ARGS, import_play
