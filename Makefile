@@ -28,6 +28,8 @@ POLICY ?= resources/policies/go2_mbc/stage2.pt
 # the stage-1 blind agent alone, under the same perception-failure protocol (it owns the stairs in MBC)
 BLIND ?= resources/policies/go2_mbc/stage1.pt
 RES ?= out/results
+# the shipped stage2.pt at the paper's robot counts (GPU runs, JSON kept in docs/runs; the page refuses them when stage2.pt changes)
+PAPER_SCALE ?= docs/runs/2026-12-24_h200_s41_eval_perception_failure.json docs/runs/2026-12-24_h200_s41_eval_tough.json
 # stair risers (m) below the protocol's 0.13 m: where the climb, not the drop, sets the walking share
 RISES ?= 0.05 0.08 0.10
 results: $(VENV)/.installed
@@ -45,7 +47,7 @@ results: $(VENV)/.installed
 	$(PY) -m mbc_rl.sim2sim --controller $(RES)/controller --terrain flat --mode on --num-robots 16 --duration 20s --out $(RES)/sim2sim/flat_on
 	$(PY) -m mbc_rl.sim2sim.table --runs $(RES)/sim2sim --warp $(notdir $(POLICY))=$(RES)/eval/eval_perception_failure.json --out $(RES)/sim2sim_table.md > /dev/null
 	$(PY) -m mbc_rl.eval --protocol perception-failure --methods all --device cpu --num-envs 32 --out $(RES)/methods
-	$(PY) scripts/write_results.py --methods-table $(RES)/methods/methods_perception_failure.md --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --blind-eval $(RES)/eval_blind --play $(RES)/play_stairs $(RES)/play_discrete \
+	$(PY) scripts/write_results.py --methods-table $(RES)/methods/methods_perception_failure.md --sim2sim $(RES)/sim2sim_table.md --eval $(RES)/eval --blind-eval $(RES)/eval_blind --paper-scale $(PAPER_SCALE) --play $(RES)/play_stairs $(RES)/play_discrete \
 		$(RES)/play_stairs_blind $(RES)/play_discrete_blind --rises $(foreach rise,$(RISES),$(RES)/rise_$(rise)) $(RES)/play_stairs \
 		--curves docs/figures/stage1_training.png docs/figures/stage1_finetune.png docs/figures/stage1_sigma_levels.png docs/figures/stage2_training.png docs/figures/ablations.png docs/figures/ablations_s33.png --out docs/RESULTS.md
 

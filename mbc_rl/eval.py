@@ -25,6 +25,7 @@ row, "not trained" where none is found: methods_perception_failure.md / .json in
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shlex
 import sys
@@ -40,7 +41,7 @@ from configs.methods import BUDGET
 from mbc_rl import metrics
 from mbc_rl.card import card_name
 from mbc_rl.checkpoint import load_checkpoint
-from mbc_rl.controller import Controller, add_controller_args, controller_from_args, load_controller
+from mbc_rl.controller import Controller, add_controller_args, controller_from_args, find_checkpoint, load_controller
 from mbc_rl.methods import METHODS, get_method
 from mbc_rl.rollout import COMMAND_X, make_protocol_env, rollout
 
@@ -340,6 +341,9 @@ def main(argv: list[str] | None = None) -> dict:
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
     result.update(controller=controller.source, device=args.device, card=card_name(args.device), seed=args.seed,
                   overrides=setup.overrides, seconds=time.time() - start, command=command)
+    if not args.random_init:  # the file's bytes: a page built from this JSON can check it still shows that file
+        path = find_checkpoint(args.checkpoint, args.run, args.log_dir)
+        result["checkpoint_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"eval_{args.protocol.replace('-', '_')}"

@@ -18,6 +18,7 @@ Each play's figure is copied next to RESULTS.md (figures/results_drop_<terrain>.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -27,6 +28,7 @@ from mbc_rl.eval import perception_failure_markdown, tough_markdown
 from mbc_rl.png import write_palette_png
 
 MANIFEST = Path("resources/policies/go2_mbc/manifest.json")
+SHIPPED = Path("resources/policies/go2_mbc/stage2.pt")
 
 
 FIXES = {  # what makes each input, named in the error when it is missing
@@ -36,6 +38,8 @@ FIXES = {  # what makes each input, named in the error when it is missing
     "play summary": "python play.py --drop-heightmap-at 5s --terrain stairs --out <the --play dir>",
     "blind-agent evaluation": "python -m mbc_rl.eval --protocol perception-failure --checkpoint "
                               "resources/policies/go2_mbc/stage1.pt --out <the --blind-eval dir>",
+    "paper-scale evaluation": "python -m mbc_rl.eval --protocol perception-failure --device cuda --num-envs 1048 "
+                              "(or --protocol tough --trials 4 --envs-per-trial 100), its JSON kept in docs/runs",
 }
 
 
@@ -60,10 +64,31 @@ def device(result: dict) -> str:
     return f"{result['device']} ({result['card']})" if result.get("card") else result["device"]
 
 
-def eval_section(title: str, result: dict, table: str) -> list[str]:
-    return [f"## {title}", "", f"Controller: {result['controller']}. Device: {device(result)}, seed "
+def eval_section(title: str, result: dict, table: str, level: str = "##") -> list[str]:
+    return [f"{level} {title}", "", f"Controller: {result['controller']}. Device: {device(result)}, seed "
             f"{result['seed']}, {result['seconds']:.0f} s.", "", table, "",
             f"    {result.get('command', '(no command)')}", ""]
+
+
+def paper_scale_section(paths: list[Path], shipped: Path = SHIPPED) -> list[str]:
+    """Both protocols at the paper's robot counts (GPU runs whose JSON is kept in docs/runs), each checked to be of
+    the shipped stage2.pt by its bytes: a re-shipped file makes the page refuse, not show the old file's numbers."""
+    sha = hashlib.sha256(shipped.read_bytes()).hexdigest()
+    lines = ["## At the paper's robot counts", "",
+             "The same two protocols with the paper's numbers of robots (1048 per perception-failure layout, 4 trials "
+             "x 100 robots per tough setting), on a GPU; the sections above are `make results`' smaller CPU runs.", ""]
+    for path in paths:
+        result = read_json(path, "paper-scale evaluation")
+        if result.get("checkpoint_sha256") != sha:
+            raise SystemExit(f"[results] {path} is an evaluation of another file than {shipped} (its bytes differ, or "
+                             f"the JSON predates checkpoint_sha256): rerun it on the shipped file (fix: "
+                             f"{FIXES['paper-scale evaluation']})")
+        if result["protocol"] == "tough":
+            title, table = "Tough terrains, perception on", tough_markdown(result)
+        else:
+            title, table = "Perception failure, height map zero", perception_failure_markdown(result)
+        lines += eval_section(title, result, table, level="###")
+    return lines
 
 
 def blind_alone(play: dict) -> bool:
@@ -116,7 +141,8 @@ def included_page(path: Path, what: str, fix: str) -> list[str]:
 
 def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out: Path,
                   manifest_path: Path = MANIFEST, rise_dirs: list[Path] = (), sim2sim: Path | None = None,
-                  methods_table: Path | None = None, blind_eval: Path | None = None) -> str:
+                  methods_table: Path | None = None, blind_eval: Path | None = None,
+                  paper_scale: list[Path] = ()) -> str:
     manifest = read_json(manifest_path, "manifest")
     tough = read_json(eval_dir / "eval_tough.json", "tough evaluation")
     failure = read_json(eval_dir / "eval_perception_failure.json", "perception-failure evaluation")
@@ -140,6 +166,8 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                           tough_markdown(tough))
     lines += eval_section("Perception failure: height map zero from the first step (the comparison table)", failure,
                           perception_failure_markdown(failure))
+    if paper_scale:
+        lines += paper_scale_section(list(paper_scale))
     if blind_eval is not None:  # the same protocol on stage1.pt: the blind agent that owns the stairs in MBC
         blind = read_json(blind_eval / "eval_perception_failure.json", "blind-agent evaluation")
         if BLIND_ONLY not in blind["controller"]:
@@ -178,11 +206,13 @@ def main(argv: list[str] | None = None) -> None:
                    help="mbc_rl.eval --methods' Markdown (methods_perception_failure.md), as a section")
     p.add_argument("--blind-eval", type=Path, default=None,
                    help="mbc_rl.eval --protocol perception-failure --out dir of stage1.pt, as a section")
+    p.add_argument("--paper-scale", nargs="*", type=Path, default=[],
+                   help="mbc_rl.eval JSON of the shipped stage2.pt at the paper's robot counts (GPU), as a section")
     p.add_argument("--manifest", type=Path, default=MANIFEST)
     p.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     args = p.parse_args(argv)
     write_results(args.eval, args.play, args.curves, args.out, args.manifest, args.rises, args.sim2sim,
-                  args.methods_table, args.blind_eval)
+                  args.methods_table, args.blind_eval, args.paper_scale)
     print(f"[results] wrote {args.out}")
 
 

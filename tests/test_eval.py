@@ -5,9 +5,11 @@ protocols run end to end on a tiny setup and write their tables with the paper's
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import io
 import json
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -281,6 +283,26 @@ def test_results_md_takes_the_blind_agents_evaluation_as_a_section(tiny_evals, t
     section = text.split("## Perception failure, the stage-1 blind agent alone")[1]
     assert "blind agent only" in section and f"| **ours** | {blind['ours']['Up Stair Success']:.0f} % |" in section
     assert "--checkpoint resources/policies/go2_mbc/stage1.pt" in section
+    # the evaluated file's bytes: what a page built from the JSON later checks it still shows
+    assert blind["checkpoint_sha256"] == hashlib.sha256(Path("resources/policies/go2_mbc/stage1.pt").read_bytes()).hexdigest()
+
+
+def test_paper_scale_section_shows_only_evaluations_of_the_shipped_file(tiny_evals, tmp_path):
+    from scripts.write_results import paper_scale_section
+
+    eval_dir, pf, tough = tiny_evals
+    shipped = tmp_path / "stage2.pt"
+    shipped.write_bytes(b"the shipped weights")
+    runs = []
+    for name, result in (("pf", pf), ("tough", tough)):
+        runs.append(tmp_path / f"{name}.json")
+        runs[-1].write_text(json.dumps({**result, "checkpoint_sha256": hashlib.sha256(shipped.read_bytes()).hexdigest()}))
+    text = "\n".join(paper_scale_section(runs, shipped))
+    assert "### Perception failure, height map zero" in text and "### Tough terrains, perception on" in text
+    assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in text and "| Gap | ours | paper |" in text
+    shipped.write_bytes(b"re-shipped weights")  # the file changed after the runs: their numbers are another file's
+    with pytest.raises(SystemExit, match="another file than"):
+        paper_scale_section(runs, shipped)
 
 
 def test_results_md_takes_the_sim_to_sim_table_as_a_section(tiny_evals, tmp_path):
