@@ -120,12 +120,13 @@ class RewardScales:
 @dataclass
 class RewardCfg:
     scales: RewardScales = field(default_factory=RewardScales)
-    # the table's sigma is 0.25; ours 0.10 with the heading frame below. Up stairs, climbing at 1 m/s instead of 0.85
-    # costs 0.17 per second more penalties and earns 0.28 more tracking (sigma 0.15, base frame: 0.09), so the blind
-    # agent climbs at 0.96 m/s (was 0.85) and stair MXD goes 17.47 -> 18.98 m
+    # the table's sigma is 0.25; ours 0.07 with the heading frame below. Up stairs, climbing at 1 m/s instead of 0.85
+    # costs 0.17 per second more penalties and earns 0.28 more tracking at 0.10 (sigma 0.15, base frame: 0.09), so
+    # the blind agent climbs at 0.96 m/s (was 0.85) and stair MXD goes 17.47 -> 18.98 m
     # (docs/experiments/2026-12-24_stage1_heading_sigma.md; 0.25 -> 0.15: flat 0.90 -> 0.95 m/s,
-    # 2026-12-22_sigma_lookahead_ab.md)
-    tracking_sigma: float = 0.10
+    # 2026-12-22_sigma_lookahead_ab.md); 0.10 -> 0.07 (stage1.pt 7480 -> 8260, no same-call control: sigma and 780
+    # iterations together) 18.98 -> 19.53 m, discrete 87.9 -> 91.8 % (2026-12-24_gpu_protocols_sigma007.md)
+    tracking_sigma: float = 0.07
     # the frame the linear-velocity command is tracked in: "base" (legged_gym) or "heading", the world velocity seen
     # from the heading target, so walking off the heading pays nothing: the paper's "will not be rewarded if they fail
     # to follow the desired heading" (DESIGN.md, "Rewards"; needs commands.heading_command). Up stairs the pitched,

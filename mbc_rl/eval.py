@@ -14,7 +14,8 @@ with no body (base or head) contact, fall or reset on the way.
 perception-failure (the comparison table): height map zero from the first step, x command 1 m/s, `--num-envs`
 (1048) robots, `--steps` (1000); stairs width 0.31 m, height 0.13 m, up and down; discrete, max height 0.15 m.
 Failure: roll or pitch > 1.3, stuck (< 0.1 m of x progress over 2 s), or a simulator reset (mbc_rl/metrics.py).
-Success: no failure in the run. MXD: mean x displacement up to each robot's first failure (20 m is the best).
+Success: no failure in the run. MXD: mean x displacement up to each robot's first failure (20 m at exactly the commanded
+1 m/s; it is not capped, so a robot faster than its command reads more).
 
 --methods (all, or names from mbc_rl/methods.py): the perception-failure protocol for each method with a checkpoint
 (--checkpoints NAME=PATH, else resources/policies/<method>/, mbc: go2_mbc/stage2.pt), one row each beside the paper's
