@@ -76,7 +76,7 @@ def paper_scale_section(paths: list[Path], shipped: Path = SHIPPED) -> list[str]
     sha = hashlib.sha256(shipped.read_bytes()).hexdigest()
     lines = ["## At the paper's robot counts", "",
              "The same two protocols with the paper's numbers of robots (1048 per perception-failure layout, 4 trials "
-             "x 100 robots per tough setting), on a GPU; the sections above are `make results`' smaller CPU runs.", ""]
+             "x 100 robots per tough setting), on a GPU; the other sections are `make results`' smaller CPU runs.", ""]
     for path in paths:
         result = read_json(path, "paper-scale evaluation")
         if result.get("checkpoint_sha256") != sha:

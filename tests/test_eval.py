@@ -284,7 +284,8 @@ def test_results_md_takes_the_blind_agents_evaluation_as_a_section(tiny_evals, t
     assert "blind agent only" in section and f"| **ours** | {blind['ours']['Up Stair Success']:.0f} % |" in section
     assert "--checkpoint resources/policies/go2_mbc/stage1.pt" in section
     # the evaluated file's bytes: what a page built from the JSON later checks it still shows
-    assert blind["checkpoint_sha256"] == hashlib.sha256(Path("resources/policies/go2_mbc/stage1.pt").read_bytes()).hexdigest()
+    shipped = Path("resources/policies/go2_mbc/stage1.pt").read_bytes()
+    assert blind["checkpoint_sha256"] == hashlib.sha256(shipped).hexdigest()
 
 
 def test_paper_scale_section_shows_only_evaluations_of_the_shipped_file(tiny_evals, tmp_path):
@@ -293,10 +294,10 @@ def test_paper_scale_section_shows_only_evaluations_of_the_shipped_file(tiny_eva
     eval_dir, pf, tough = tiny_evals
     shipped = tmp_path / "stage2.pt"
     shipped.write_bytes(b"the shipped weights")
-    runs = []
+    sha, runs = hashlib.sha256(shipped.read_bytes()).hexdigest(), []
     for name, result in (("pf", pf), ("tough", tough)):
         runs.append(tmp_path / f"{name}.json")
-        runs[-1].write_text(json.dumps({**result, "checkpoint_sha256": hashlib.sha256(shipped.read_bytes()).hexdigest()}))
+        runs[-1].write_text(json.dumps({**result, "checkpoint_sha256": sha}))
     text = "\n".join(paper_scale_section(runs, shipped))
     assert "### Perception failure, height map zero" in text and "### Tough terrains, perception on" in text
     assert "| paper: Ours | 97 % | 100 % | 90 % | 19.97 | 17.04 |" in text and "| Gap | ours | paper |" in text
