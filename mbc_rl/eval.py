@@ -178,14 +178,45 @@ def run_perception_failure(setup: EvalSetup, num_envs: int = 1048, steps: int = 
         print(f"[eval] perception failure, {name}: success {100 * row['success_rate']:.1f} %, "
               f"MXD {row['mxd_m']:.2f} m", flush=True)
         del env
-    ours = None
-    if set(out) == set(FAILURE_LAYOUTS):
-        ours = dict(zip(COMPARISON_COLUMNS, (
-            out["up"]["success_rate"] * 100, out["down"]["success_rate"] * 100, out["discrete"]["success_rate"] * 100,
-            (out["up"]["mxd_m"] + out["down"]["mxd_m"]) / 2, out["discrete"]["mxd_m"])))
     return {"protocol": "perception-failure", "num_envs": num_envs, "steps": steps, "command_x": COMMAND_X,
-            "best_mxd_m": COMMAND_X * steps * traj.dt, "layouts": out, "ours": ours,
+            "best_mxd_m": COMMAND_X * steps * traj.dt, "layouts": out, "ours": comparison_row(out),
             "paper": {k: dict(zip(COMPARISON_COLUMNS, v)) for k, v in PAPER_COMPARISON.items()}}
+
+
+def comparison_row(out: dict) -> dict | None:
+    """The paper's Table 2 row from the three layouts' results; None while one is missing."""
+    if set(out) != set(FAILURE_LAYOUTS):
+        return None
+    return dict(zip(COMPARISON_COLUMNS, (
+        out["up"]["success_rate"] * 100, out["down"]["success_rate"] * 100, out["discrete"]["success_rate"] * 100,
+        (out["up"]["mxd_m"] + out["down"]["mxd_m"]) / 2, out["discrete"]["mxd_m"])))
+
+
+# the settings that make `--layouts` parts one run: the same file, robots, steps, seed, env and card
+JOIN_KEYS = ("checkpoint_sha256", "controller", "num_envs", "steps", "seed", "overrides", "device", "card")
+
+
+def join_parts(paths: list[Path]) -> dict:
+    """`--layouts` runs of one controller at one setting, as the whole protocol's result (comparison row included)."""
+    parts = [json.loads(Path(p).read_text()) for p in paths]
+    for key in JOIN_KEYS:
+        values = {json.dumps(part.get(key), sort_keys=True) for part in parts}
+        if len(values) > 1:
+            raise SystemExit(f"[eval] --join: the parts differ in {key} ({', '.join(sorted(values))}): join only "
+                             f"--layouts runs of one file at one setting (fix: rerun the odd part with the others' flags)")
+    layouts: dict = {}
+    for path, part in zip(paths, parts):
+        if part.get("protocol") != "perception-failure" or set(part["layouts"]) & set(layouts):
+            raise SystemExit(f"[eval] --join: {path} is not a perception-failure part, or repeats a layout "
+                             f"({', '.join(part.get('layouts', {}))}); give each layout once")
+        layouts.update(part["layouts"])
+    if set(layouts) != set(FAILURE_LAYOUTS):
+        raise SystemExit(f"[eval] --join: the parts hold {','.join(layouts)}; the comparison row needs "
+                         f"{','.join(FAILURE_LAYOUTS)} (fix: run the missing layouts with --layouts)")
+    # the parts' seconds add up (their compute, not the wall time if they ran side by side); each command is kept
+    return {**parts[0], "layouts": {name: layouts[name] for name in FAILURE_LAYOUTS}, "ours": comparison_row(layouts),
+            "seconds": sum(part["seconds"] for part in parts), "command": "\n    ".join(p["command"] for p in parts),
+            "joined_from": [str(p) for p in paths]}
 
 
 def perception_failure_markdown(result: dict) -> str:
@@ -315,6 +346,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--layouts", type=lambda v: [n.strip() for n in v.split(",") if n.strip()], default=None,
                    metavar="NAME,NAME", help="perception-failure: run only these of " + ",".join(FAILURE_LAYOUTS)
                    + " (e.g. one layout at the paper's 1048 robots on the CPU; the comparison row needs all three)")
+    p.add_argument("--join", nargs="+", type=Path, default=None, metavar="PART.json",
+                   help="perception-failure: join --layouts runs of one file (e.g. three layouts run side by side) "
+                   "into the whole protocol's JSON and page in --out; runs nothing")
     p.add_argument("--checkpoints", nargs="*", default=[], metavar="NAME=PATH",
                    help="with --methods: a method's checkpoint (default resources/policies/<method>/)")
     return p.parse_args(argv)
@@ -323,11 +357,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     torch.manual_seed(args.seed)
+    if args.join and (args.protocol != "perception-failure" or args.methods is not None or args.layouts):
+        raise SystemExit("[eval] --join joins perception-failure parts of one controller (fix: --protocol "
+                         "perception-failure, without --methods or --layouts)")
     if args.layouts is not None and (args.protocol != "perception-failure" or args.methods is not None):
         raise SystemExit("[eval] --layouts picks perception-failure layouts of one controller (fix: --protocol "
                          "perception-failure, without --methods)")
     if args.methods is not None:
         return main_methods(args, argv)
+    if args.join:
+        return write_eval(join_parts(args.join), perception_failure_markdown, Path(args.out), args.protocol)
     controller = controller_from_args(args, "eval")
     setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **controller.env_overrides,
                                                            **parse_set_args(args.env_set)})
@@ -335,22 +374,26 @@ def main(argv: list[str] | None = None) -> dict:
     start = time.time()
     if args.protocol == "tough":
         result = run_tough(setup, args.trials, args.envs_per_trial, args.steps or 500)
-        table = tough_markdown(result)
     else:
         result = run_perception_failure(setup, args.num_envs, args.steps or 1000, args.layouts)
-        table = perception_failure_markdown(result)
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
     result.update(controller=controller.source, device=args.device, card=card_name(args.device), seed=args.seed,
                   overrides=setup.overrides, seconds=time.time() - start, command=command)
     if not args.random_init:  # the file's bytes: a page built from this JSON can check it still shows that file
         path = find_checkpoint(args.checkpoint, args.run, args.log_dir)
         result["checkpoint_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
-    out = Path(args.out)
+    return write_eval(result, tough_markdown if args.protocol == "tough" else perception_failure_markdown,
+                      Path(args.out), args.protocol)
+
+
+def write_eval(result: dict, markdown, out: Path, protocol: str) -> dict:
+    """The result as eval_<protocol>.json and a Markdown page with the protocol's definitions."""
     out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"eval_{args.protocol.replace('-', '_')}"
+    stem = out / f"eval_{protocol.replace('-', '_')}"
     stem.with_suffix(".json").write_text(json.dumps(result, indent=2, default=str))
-    header = (f"# {args.protocol} evaluation\n\nController: {controller.source}. Device: {args.device} "
-              f"({result['card']}). Seed {args.seed}. {result['seconds']:.0f} s.\n\n")
+    table = markdown(result)
+    header = (f"# {protocol} evaluation\n\nController: {result['controller']}. Device: {result['device']} "
+              f"({result['card']}). Seed {result['seed']}. {result['seconds']:.0f} s.\n\n")
     stem.with_suffix(".md").write_text(header + table + "\n\n" + __doc__.split("\n\n", 2)[2])
     print(table, flush=True)
     print(f"[eval] wrote {stem}.md and {stem}.json", flush=True)

@@ -75,8 +75,9 @@ def paper_scale_section(paths: list[Path], shipped: Path = SHIPPED) -> list[str]
     the shipped stage2.pt by its bytes: a re-shipped file makes the page refuse, not show the old file's numbers."""
     sha = hashlib.sha256(shipped.read_bytes()).hexdigest()
     lines = ["## At the paper's robot counts", "",
-             "The same two protocols with the paper's numbers of robots (1048 per perception-failure layout, 4 trials "
-             "x 100 robots per tough setting), on a GPU; the other sections are `make results`' smaller CPU runs.", ""]
+             "The protocols run on a GPU at the paper's numbers of robots (1048 per perception-failure layout, 4 trials "
+             "x 100 robots per tough setting) on the shipped file; the other sections are `make results`' smaller CPU "
+             "runs.", ""]
     for path in paths:
         result = read_json(path, "paper-scale evaluation")
         if result.get("checkpoint_sha256") != sha:

@@ -209,6 +209,28 @@ def test_layouts_runs_only_the_named_layouts_and_leaves_the_comparison_row_out(t
     assert "| **ours** | only down run (`--layouts`)" in (tmp_path / "eval_perception_failure.md").read_text()
 
 
+def test_join_makes_layout_parts_the_whole_protocol_and_refuses_parts_of_different_runs(tiny_evals, tmp_path):
+    full = json.loads((tiny_evals[0] / "eval_perception_failure.json").read_text())
+    paths = []
+    for names in (["up", "down"], ["discrete"]):  # the full run cut into two --layouts parts
+        part = {**full, "layouts": {n: full["layouts"][n] for n in names}, "ours": None, "seconds": 1.5,
+                "command": f"python -m mbc_rl.eval --layouts {','.join(names)}"}
+        paths.append(tmp_path / f"{names[0]}.json")
+        paths[-1].write_text(json.dumps(part))
+    with contextlib.redirect_stdout(io.StringIO()):
+        joined = eval_main(["--protocol", "perception-failure", "--join", *map(str, paths), "--out", str(tmp_path)])
+    assert joined["ours"] == full["ours"] and list(joined["layouts"]) == ["up", "down", "discrete"]
+    assert joined["seconds"] == 3.0 and "--layouts up,down\n    python -m mbc_rl.eval --layouts discrete" in \
+        joined["command"]
+    assert "| **ours** | 0 % |" in (tmp_path / "eval_perception_failure.md").read_text()
+    odd = json.loads(paths[1].read_text())
+    paths[1].write_text(json.dumps({**odd, "num_envs": 3}))
+    with pytest.raises(SystemExit, match="the parts differ in num_envs"):
+        eval_main(["--protocol", "perception-failure", "--join", *map(str, paths), "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="fix: run the missing layouts with --layouts"):
+        eval_main(["--protocol", "perception-failure", "--join", str(paths[0]), "--out", str(tmp_path)])
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--protocol", "perception-failure", "--layouts", "up,sideways"], "valid: up,down,discrete"),
     (["--protocol", "tough", "--layouts", "up"], "fix: --protocol perception-failure"),
