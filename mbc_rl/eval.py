@@ -368,6 +368,9 @@ def main(argv: list[str] | None = None) -> dict:
     if args.join:
         return write_eval(join_parts(args.join), perception_failure_markdown, Path(args.out), args.protocol)
     controller = controller_from_args(args, "eval")
+    # hashed as soon as it is loaded: with --run, training may write a newer checkpoint during the evaluation
+    sha = None if args.random_init else hashlib.sha256(
+        find_checkpoint(args.checkpoint, args.run, args.log_dir).read_bytes()).hexdigest()
     setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **controller.env_overrides,
                                                            **parse_set_args(args.env_set)})
     print(f"[eval] {args.protocol} with {controller.source} on {args.device}", flush=True)
@@ -379,9 +382,8 @@ def main(argv: list[str] | None = None) -> dict:
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])
     result.update(controller=controller.source, device=args.device, card=card_name(args.device), seed=args.seed,
                   overrides=setup.overrides, seconds=time.time() - start, command=command)
-    if not args.random_init:  # the file's bytes: a page built from this JSON can check it still shows that file
-        path = find_checkpoint(args.checkpoint, args.run, args.log_dir)
-        result["checkpoint_sha256"] = hashlib.sha256(path.read_bytes()).hexdigest()
+    if sha is not None:  # the file's bytes: a page built from this JSON can check it still shows that file
+        result["checkpoint_sha256"] = sha
     return write_eval(result, tough_markdown if args.protocol == "tough" else perception_failure_markdown,
                       Path(args.out), args.protocol)
 
