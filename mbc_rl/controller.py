@@ -104,6 +104,7 @@ class Controller(nn.Module):
     `reset_envs(dones)` after each env step."""
 
     tau: float | None = None  # the VAE threshold of the gate read-out (MBC only)
+    path: Path | None = None  # the checkpoint file controller_from_args resolved and loaded (None: random init)
 
     def __init__(self, deploy: DeployController, obs_shapes: dict[str, tuple], source: str,
                  env_overrides: dict | None = None) -> None:
@@ -362,6 +363,9 @@ def controller_from_args(args, tag: str) -> Controller:
     if args.random_init:
         return random_controller(device=args.device, task=args.task, seed=args.seed)
     try:
-        return load_controller(find_checkpoint(args.checkpoint, args.run, args.log_dir), args.device, args.task)
+        path = find_checkpoint(args.checkpoint, args.run, args.log_dir)
+        controller = load_controller(path, args.device, args.task)
     except FileNotFoundError as error:
         raise SystemExit(f"[{tag}] {error}") from None
+    controller.path = path  # resolved once: with --run, training may write a newer file while this one runs
+    return controller

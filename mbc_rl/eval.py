@@ -42,7 +42,7 @@ from configs.methods import BUDGET
 from mbc_rl import metrics
 from mbc_rl.card import card_name
 from mbc_rl.checkpoint import load_checkpoint
-from mbc_rl.controller import Controller, add_controller_args, controller_from_args, find_checkpoint, load_controller
+from mbc_rl.controller import Controller, add_controller_args, controller_from_args, load_controller
 from mbc_rl.methods import METHODS, get_method
 from mbc_rl.rollout import COMMAND_X, make_protocol_env, rollout
 
@@ -368,9 +368,7 @@ def main(argv: list[str] | None = None) -> dict:
     if args.join:
         return write_eval(join_parts(args.join), perception_failure_markdown, Path(args.out), args.protocol)
     controller = controller_from_args(args, "eval")
-    # hashed as soon as it is loaded: with --run, training may write a newer checkpoint during the evaluation
-    sha = None if args.random_init else hashlib.sha256(
-        find_checkpoint(args.checkpoint, args.run, args.log_dir).read_bytes()).hexdigest()
+    sha = None if controller.path is None else hashlib.sha256(controller.path.read_bytes()).hexdigest()
     setup = EvalSetup(args.task, args.device, controller, {"seed": args.seed, **controller.env_overrides,
                                                            **parse_set_args(args.env_set)})
     print(f"[eval] {args.protocol} with {controller.source} on {args.device}", flush=True)
