@@ -29,7 +29,7 @@ POLICY ?= resources/policies/go2_mbc/stage2.pt
 BLIND ?= resources/policies/go2_mbc/stage1.pt
 RES ?= out/results
 # the shipped stage2.pt at the paper's robot counts (GPU runs, JSON kept in docs/runs; the page refuses them when stage2.pt changes)
-PAPER_SCALE ?= docs/runs/2026-12-25_h100_s43_eval_perception_failure.json
+PAPER_SCALE ?= docs/runs/2026-12-25_h100_s43_eval_perception_failure.json docs/runs/2026-12-25_h200_s45_eval_tough.json
 # stair risers (m) below the protocol's 0.13 m: where the climb, not the drop, sets the walking share
 RISES ?= 0.05 0.08 0.10
 results: $(VENV)/.installed
