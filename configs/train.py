@@ -231,6 +231,9 @@ class PerceptivePolicyCfg:
     #                        iterations and the reward fell with it (DESIGN.md, "Perceptive exploration noise")
     obs_normalization: bool = False  # (ours) the env already scales every observation
     zero_init_output: bool = True  # (ours) a_percep = 0 at the start: the sum begins as the pretrained blind agent
+    restart_std: bool = False  # (ours) --init-weights: the loaded actor explores at init_std, not at the file's std
+    #                            (a raised max_std alone let it drift 0.25 -> 0.29 in 320 iterations; DESIGN.md,
+    #                            "Perceptive exploration noise")
 
 
 @dataclass
@@ -302,6 +305,7 @@ class Stage2Cfg:
                 "zero_init_output": p.zero_init_output,
             },
             "critic": dataclasses.asdict(self.percep_critic),
+            "restart_std": p.restart_std,
         }
         out["gate"] = {"mode": "vae" if g.use_vae else "always", "tau": g.tau, "regularizer": g.regularizer,
                        "edge_test": g.edge_test, "edge_tau": g.edge_tau,

@@ -27,7 +27,8 @@ def test_shipped_stage1_loads_and_matches_its_manifest():
     assert actions.shape == (3, 12) and torch.isfinite(actions).all()
 
 
-def train_one_iteration_from_shipped(tmp_path, stage: int, num_cols: int, num_envs: int) -> tuple[dict, dict]:
+def train_one_iteration_from_shipped(tmp_path, stage: int, num_cols: int, num_envs: int,
+                                     extra: tuple[str, ...] = ()) -> tuple[dict, dict]:
     """train.py --init-weights <shipped stage-k file> for one iteration on a tiny terrain: (shipped, new checkpoint)."""
     import subprocess
     import sys
@@ -36,7 +37,7 @@ def train_one_iteration_from_shipped(tmp_path, stage: int, num_cols: int, num_en
             "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
     shipped = DEST / json.loads((DEST / "manifest.json").read_text())[f"stage{stage}"]["file"]
     cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", str(stage), "--num-envs", str(num_envs),
-           "--device", "cpu", "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny]
+           "--device", "cpu", "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny, *extra]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     experiment = "go2_mbc" if stage == 1 else "go2_mbc_stage2"
@@ -53,15 +54,23 @@ def test_train_py_init_weights_starts_from_the_shipped_stage1(tmp_path):
 
 
 def test_train_py_init_weights_goes_on_from_the_shipped_stage2(tmp_path):
-    start, state = train_one_iteration_from_shipped(tmp_path, stage=2, num_cols=7, num_envs=8)
+    # with percep_policy.restart_std the perceptive agent explores at the run's init_std (0.4), not the file's 0.25
+    noise = ("--train-set", "percep_policy.max_std=0.4", "--train-set", "percep_policy.init_std=0.4",
+             "--train-set", "percep_policy.restart_std=True")
+    start, state = train_one_iteration_from_shipped(tmp_path, stage=2, num_cols=7, num_envs=8, extra=noise)
     assert state["iter"] == start["iter"] + 1 and state["tau"] == pytest.approx(start["tau"])
     for key, value in start["vae_state_dict"].items():  # the gate's VAE stays frozen
         torch.testing.assert_close(state["vae_state_dict"][key], value.float())
-    # one update of fresh optimizers moves each weight by about lr x steps: far less than a new init's spread
+    std = "distribution.std_param"
+    assert start["percep"]["actor_state_dict"][std].float().max() < 0.26
+    torch.testing.assert_close(state["percep"]["actor_state_dict"][std], torch.full((12,), 0.4), atol=0.01, rtol=0.0)
+    # one update of fresh optimizers moves each weight (but the restarted std) by about lr x steps: far less than a new
+    # init's spread
     for agent in ("blind", "percep"):
         for part in ("actor_state_dict", "critic_state_dict"):
             for key, value in start[agent][part].items():
-                torch.testing.assert_close(state[agent][part][key], value.float(), atol=0.02, rtol=0.0)
+                if not (agent == "percep" and key == std):
+                    torch.testing.assert_close(state[agent][part][key], value.float(), atol=0.02, rtol=0.0)
 
 
 @pytest.mark.parametrize("extra, message", [

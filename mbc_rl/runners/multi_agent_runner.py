@@ -34,6 +34,17 @@ from rsl_rl.env import VecEnv
 from rsl_rl.utils import resolve_callable
 
 
+def restart_action_std(actor: torch.nn.Module, init_std: float) -> None:
+    """Set a loaded actor's action std back to init_std (rsl-rl's scalar or log parameter), so a run that goes on
+    from a trained file explores as its own config says (the file's std is otherwise kept: it is a weight)."""
+    dist = actor.distribution
+    with torch.no_grad():
+        if hasattr(dist, "std_param"):
+            dist.std_param.fill_(init_std)
+        else:
+            dist.log_std_param.fill_(float(torch.log(torch.tensor(init_std))))
+
+
 def tile_type_table(env: VecEnv) -> torch.Tensor | None:
     """The terrain grid's tile types [rows, cols] (indices into TERRAIN_TYPES) on the curriculum's device, or None
     for an env without a terrain grid and curriculum."""
@@ -220,6 +231,8 @@ class MultiAgentRunner(RoaRunner):
         """Both agents (models, optimizers), the frozen VAE, tau and the stage-1 source."""
         load_iteration = self.alg.load(loaded["blind"], load_cfg, strict)
         self.percep_alg.load(loaded["percep"], load_cfg, strict)
+        if load_cfg is not None and self.cfg["percep"].get("restart_std"):  # a warm start, not a resume
+            restart_action_std(self.percep_alg.actor, self.cfg["percep"]["actor"]["distribution_cfg"]["init_std"])
         self.vae.load_state_dict(loaded["vae_state_dict"])
         self.vae.freeze()
         self.vae_trainer.tau, self.vae_trainer.tau_stats = loaded["vae_tau"], dict(loaded["vae_tau_stats"])
