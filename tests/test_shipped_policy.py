@@ -37,7 +37,8 @@ def train_one_iteration_from_shipped(tmp_path, stage: int, num_cols: int, num_en
             "--set", "terrain.border_size=2.0", "--set", "terrain.platform_size=1.5"]
     shipped = DEST / json.loads((DEST / "manifest.json").read_text())[f"stage{stage}"]["file"]
     cmd = [sys.executable, "train.py", "--task", "go2_mbc", "--stage", str(stage), "--num-envs", str(num_envs),
-           "--device", "cpu", "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped), *tiny, *extra]
+           "--device", "cpu", "--max-iterations", "1", "--log-dir", str(tmp_path), "--init-weights", str(shipped),
+           *tiny, *extra]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     experiment = "go2_mbc" if stage == 1 else "go2_mbc_stage2"
