@@ -16,6 +16,7 @@ checkpoint keys). The frozen stage-1 VAE and tau live in the checkpoint. Under t
 
 from __future__ import annotations
 
+import math
 import os
 
 import torch
@@ -42,7 +43,7 @@ def restart_action_std(actor: torch.nn.Module, init_std: float) -> None:
         if hasattr(dist, "std_param"):
             dist.std_param.fill_(init_std)
         else:
-            dist.log_std_param.fill_(float(torch.log(torch.tensor(init_std))))
+            dist.log_std_param.fill_(math.log(init_std))
 
 
 def tile_type_table(env: VecEnv) -> torch.Tensor | None:
