@@ -32,7 +32,8 @@ done
 if [ -n "${AB_D:-}" ] && [ -z "${AB_C:-}" ]; then
   echo "device_ab.sh: AB_D without AB_C (fix: name the third run AB_C)" >&2; exit 2
 fi
-ship=1; [ "${#runs[@]}" -gt 2 ] && ship=0  # 8 files back: 4 per run for two runs, 2 per run for three or four
+ship=${SHIP:-1}; [ "${#runs[@]}" -gt 2 ] && ship=0  # 8 files back: 4 per run for two runs, 2 per run for three or four
+# (SHIP=0 with two runs: each run's resumable checkpoint comes back instead of its weights, to go on in a later session)
 OUT=$(realpath -m "${OUT:-out}"); LOG=$(realpath -m "${LOG_DIR:-runs}"); root=$PWD
 for v in "${runs[@]}"; do
   work=$LOG/tree_$v; rm -rf "$work"; mkdir -p "$work" "$OUT/$v" "$LOG/$v"

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # One device call (shared/gpu/README.md explains the package stash): stage 1 for S1 seconds, then stage 2 for S2
 # seconds from the newest stage-1 checkpoint, at NUM_ENVS envs; then, if asked, the paper's two evaluation
-# protocols on the newest stage-2 checkpoint (EVAL=1) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
+# protocols on the newest stage-2 checkpoint (EVAL=1; EVAL_PROTOCOLS: one of them) and the training bench (BENCH=1; BENCH_STAGES="1 2" for both).
 # PLAY=1: play.py on PLAY_TERRAINS (default flat ground and the protocol's 0.13 m stairs) with the newest checkpoint of
 # each stage trained (results/play_stage<k>_<terrain>.json: falls, displacement, foot lift, four feet down; PLAY_ARGS:
 # play's own, e.g. PLAY_TERRAINS="stairs discrete" PLAY_ARGS="--drop-heightmap-at 5s" for the drop's walking share).
@@ -11,7 +11,8 @@
 # training and the bench run eager). The bench runs the default and the eager baseline; BENCH=first benches before
 # training. TRAIN_SET="KEY=VALUE ..." adds --train-set
 # overrides to both stages, ENV_SET="KEY=VALUE ..." env --set overrides (BENCH_ARGS: the bench's own).
-# SHIP=0 leaves stage<k>.pt and manifest.json out of $OUT (scripts/device_ab.sh, 3-4 runs: 8 files back in all).
+# SHIP=0 leaves stage<k>.pt and manifest.json out of $OUT (scripts/device_ab.sh, 3-4 runs: 8 files back in all; or a
+# run to go on from in a later session: its resumable checkpoint comes back).
 # STAGE1_CKPT: stage 2 starts from this file (default: the newest stage-1 run under LOG_DIR); INIT_WEIGHTS2: stage 2
 # goes on from this stage-2 file's networks instead (e.g. the shipped stage2.pt; fresh optimizers).
 # Resumes from runs under LOG_DIR (RESUME=1: stage 1, RESUME2=1: stage 2; on a warm machine they are still there). The device returns at most
@@ -127,7 +128,7 @@ fi
 if [ "${EVAL:-0}" = 1 ]; then
   ckpt=$(newest_ckpt "${EXP2:-$EXP1}")  # the method's deployable stage
   if [ -n "$ckpt" ]; then
-    for protocol in perception-failure tough; do
+    for protocol in ${EVAL_PROTOCOLS:-perception-failure tough}; do  # e.g. EVAL_PROTOCOLS=tough
       python -m mbc_rl.eval --protocol "$protocol" --checkpoint "$ckpt" --device "$DEV" --out "$RES" ${EVAL_ARGS:-} \
         > "$RES/eval_$protocol.log" 2>&1
     done

@@ -94,6 +94,20 @@ def test_ab_of_two_shipped_stage2_runs_returns_their_weights_not_their_resumable
     assert files == [f"{v}/{name}" for v in "ab" for name in ("manifest.json", "results.tgz", "stage2.pt")]
 
 
+def test_ab_of_two_runs_with_ship_0_returns_their_resumable_parts(tmp_path):
+    # SHIP=0: a run to be continued in a later session brings its checkpoint back (2 parts + results.tgz a run)
+    parts = ("go2_mbc_stage2.pt.part_aa", "go2_mbc_stage2.pt.part_ab")
+    for v in "ab":
+        (tmp_path / "out" / v).mkdir(parents=True)
+        for name in parts:
+            (tmp_path / "out" / v / name).write_bytes(b"x")
+    result = ab(tmp_path, DEVICE="cpu", AB_A="seed=1", AB_B="seed=2", SHIP="0")
+    assert result.returncode == 0, result.stderr
+    assert "SHIP=0" in result.stdout
+    files = sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*") if p.is_file())
+    assert files == [f"{v}/{name}" for v in "ab" for name in (*parts, "results.tgz")]
+
+
 def test_train_takes_one_stage2_start(tmp_path):
     result = subprocess.run(["bash", "scripts/device_train.sh"], cwd=REPO, capture_output=True, text=True, timeout=60,
                             env={**SCRIPT_ENV, "OUT": str(tmp_path / "out"), "LOG_DIR": str(tmp_path / "runs"),
