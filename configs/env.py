@@ -115,6 +115,9 @@ class RewardScales:
     # speed, so a foot may only travel low while it stands. On since session 9: the shipped stage1.pt trained its
     # last 2040 iterations with it, and it beat the paper's set in a same-call A/B (DESIGN.md, "Foot lift"); 0 = off
     feet_clearance: float = -1.0
+    # (ours, not in the table; extreme-parkour's feet_edge) each foot in contact within rewards.edge_radius of a drop
+    # deeper than rewards.edge_drop (a gap's or pit's rim, not a stair riser), per step: 0 = off (DESIGN.md, "Rewards")
+    feet_edge: float = 0.0
 
 
 @dataclass
@@ -142,6 +145,10 @@ class RewardCfg:
     # heading, every 0.05 m): a foot nearing a riser must rise above its nose, where the ground right below the foot
     # (0) asks it to clear the lower tread only; 0.1 trained the shipped stage1.pt (2026-12-22_sigma_lookahead_ab.md)
     swing_lookahead: float = 0.1
+    # (ours) feet_edge: a stance foot counts when the ground within edge_radius of it falls more than edge_drop, deeper
+    # than the 0.15 m stairs and discrete blocks (the blind agent's terrain): the rims of gaps, deep pits and highlands
+    edge_drop: float = 0.2
+    edge_radius: float = 0.05  # m: about two foot radii (0.022 m) from the rim
     # (ours; legged_gym and extreme-parkour, whose set the table is) clip each living step's total at 0, the termination
     # charged after the clip: unclipped, a robot pressing its head on a riser pays -0.4 a step (collision -20 x dt)
     # and a fall only -0.1 once, so ending the episode paid (DESIGN.md, "Pricing a fall")

@@ -69,6 +69,13 @@ def rise_ahead(heights, xy: torch.Tensor, rise: float, look: float, step: float)
     return torch.where(raised.any(dim=-1), first, torch.full_like(first, float("nan")))
 
 
+def drop_beside(heights, xy: torch.Tensor, radius: float) -> torch.Tensor:
+    """[...] how far (m) the ground falls within `radius` of each point xy [..., 2]: the ground under it minus the
+    lowest ground `radius` m away along +-x and +-y (0 on flat ground; a gap's depth at its edge)."""
+    off = radius * torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], device=xy.device, dtype=xy.dtype)
+    return heights(xy) - heights(xy[..., None, :] + off).amin(dim=-1)
+
+
 def _ids_to_mask(env_ids: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:
     mask = torch.zeros(num_envs, dtype=torch.bool, device=device)
     mask[env_ids] = True

@@ -21,7 +21,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from configs.env import JOINT_NAMES, LeggedEnvCfg, TerminationCfg
-from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler
+from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler, drop_beside
 from envs.randomization import DomainRandomizer
 from envs.rewards import RewardManager, RewardState
 from envs.rotations import quat_rotate_inverse, roll_pitch_yaw, wrap_to_pi, yaw_quat
@@ -124,6 +124,7 @@ class LeggedEnv(VecEnv):
         steps = int(round(self.cfg.rewards.swing_lookahead / 0.05))
         self._lookahead_offsets = torch.arange(steps + 1, device=self.device, dtype=torch.float32) * 0.05
         self.last_foot_xy = torch.zeros(n, 4, 2, **f32)
+        self._track_edges = "feet_edge" in self.rewards.scales  # feet at drop rims, only when weighted
         self.foot_speed_xy = torch.zeros(n, 4, **f32)
 
     def _init_spaces(self) -> None:
@@ -279,6 +280,7 @@ class LeggedEnv(VecEnv):
             head_force=self.head_force, terminated=self.terminated, dt=self.dt,
             touchdown=self.touchdown, air_time=self.feet_air_time, foot_clearance=clearance,
             foot_speed_xy=self.foot_speed_xy, lin_vel_heading_xy=heading_vel,
+            feet_at_edge=self.feet_at_edge() if self._track_edges else None,
         )
 
     def _sanitize_faults(self) -> torch.Tensor:
@@ -406,6 +408,14 @@ class LeggedEnv(VecEnv):
     def foot_positions(self) -> torch.Tensor:
         """[N, 4, 3] world position of each foot sphere's centre (FL, FR, RL, RR)."""
         return self.sim.geom_xpos[:, self._foot_geom_ids]
+
+    def feet_at_edge(self) -> torch.Tensor:
+        """[N, 4] bool: the foot is in contact and the ground within `rewards.edge_radius` of it falls more than
+        `rewards.edge_drop` (it stands on a gap's or pit's rim; feet_edge)."""
+        r = self.cfg.rewards
+        contact = torch.norm(self.foot_forces, dim=2) > r.foot_contact_force
+        drop = drop_beside(self.heightmap_sensor.sampler.heights, self.foot_positions()[..., :2], r.edge_radius)
+        return contact & (drop > r.edge_drop)
 
     def foot_clearance(self, lookahead: bool = False) -> torch.Tensor:
         """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift in

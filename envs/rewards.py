@@ -39,6 +39,7 @@ class RewardState:
     foot_clearance: torch.Tensor | None = None  # [N, 4] m from each foot to the ground below it (feet_clearance only)
     foot_speed_xy: torch.Tensor | None = None  # [N, 4] m/s horizontal foot speed over the last step (feet_clearance)
     lin_vel_heading_xy: torch.Tensor | None = None  # [N, 2] world xy velocity in the heading target's frame
+    feet_at_edge: torch.Tensor | None = None  # [N, 4] bool: a foot in contact at a drop's rim (feet_edge only)
 
 
 HIP_JOINTS = slice(0, 12, 3)  # FL, FR, RL, RR hips; a slice, not a list: list indexing copies to the device
@@ -116,6 +117,11 @@ def _reward_feet_clearance(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
     # (ours) a foot that moves while lower than the target pays for the shortfall: stance feet (speed 0) pay nothing
     shortfall = (cfg.swing_height_target - s.foot_clearance).clamp(min=0.0)
     return torch.sum(shortfall * s.foot_speed_xy, dim=1)
+
+
+def _reward_feet_edge(s: RewardState, cfg: RewardCfg) -> torch.Tensor:
+    # (ours, extreme-parkour's) a foot standing on a rim slips in: pay for each one, each step
+    return s.feet_at_edge.float().sum(dim=1)
 
 
 def _reward_termination(s: RewardState, cfg: RewardCfg) -> torch.Tensor:

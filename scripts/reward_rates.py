@@ -30,7 +30,7 @@ from mbc_rl.rollout import make_protocol_env, play_terrain, rollout
 
 STALL_SPEED = 0.1  # m/s: under a 1 m/s command, slower than this is standing (or stepping in place)
 # terms whose state the env keeps only when it weighs them
-TRACKED = {"feet_air_time": "air_time", "feet_clearance": "foot_clearance"}
+TRACKED = {"feet_air_time": "air_time", "feet_clearance": "foot_clearance", "feet_edge": "feet_at_edge"}
 
 
 def variant_rewards(env, variant: str) -> RewardManager:

@@ -10,6 +10,7 @@ import warp as wp
 
 import envs
 from envs.rotations import roll_pitch_yaw
+from envs import rewards as R
 from envs.sim import pd_torque_kernel
 
 SMALL_TERRAIN = {"terrain.num_rows": 2, "terrain.num_cols": 4, "terrain.tile_size": 4.0, "terrain.border_size": 2.0,
@@ -281,6 +282,28 @@ def test_go2_rests_on_stair_treads():
     assert env.foot_clearance(lookahead=True)[0] == pytest.approx(torch.full((4,), 0.02 - rise), abs=2e-3)
     r, p, _ = roll_pitch_yaw(env.base_quat)
     assert r.abs().max() < 0.5 and p.abs().max() < 0.5
+
+
+def test_feet_at_edge_are_stance_feet_beside_a_gap_and_kept_only_when_weighted():
+    assert not flat_env(1)._track_edges and flat_env(1)._reward_state().feet_at_edge is None  # off by default
+    overrides = {**SMALL_TERRAIN, "terrain.mix": {"gap": 1.0}, "terrain.difficulty": 1.0, "terrain.curriculum": False,
+                 "randomization.push_vel_xy": 0.0, "init_state.spawn_xy_range": 0.0, "rewards.scales.feet_edge": -1.0}
+    env = envs.make_env("go2_mbc", num_envs=2, device="cpu", **overrides)
+    assert env._track_edges
+    for _ in range(40):  # land on the spawn platform and settle
+        env.step(torch.zeros(2, 12))
+    assert not env.feet_at_edge().any(), "the spawn platform has no rim under a standing robot"
+    rim = env.terrain.tile(0, 0).params["rings"][0]  # the first gap's near edge, m from the tile centre along +x
+    feet = env.sim.geom_xpos[:, env.foot_geoms].clone()
+    feet[0, :, :2] = env.origins[0, :2] + torch.tensor([rim - 0.03, 0.0])  # 3 cm before the rim: within 5 cm
+    feet[1, :, :2] = env.origins[1, :2] + torch.tensor([rim - 0.10, 0.0])  # 10 cm before it: solid ground around
+    env.sim.geom_xpos[:, env.foot_geoms] = feet
+    env.foot_forces[:, :, 2] = 50.0
+    assert env.feet_at_edge().tolist() == [[True] * 4, [False] * 4]
+    env.foot_forces[0, :2] = 0.0  # two feet in the air: a swing over the rim is what the term wants
+    assert env.feet_at_edge()[0].tolist() == [False, False, True, True]
+    s = env._reward_state()
+    assert R._reward_feet_edge(s, env.cfg.rewards).tolist() == [2.0, 0.0]
 
 
 def test_feet_air_time_times_a_drop_and_pays_its_landings():

@@ -188,6 +188,12 @@ def test_feet_clearance_charges_a_foot_that_travels_below_the_swing_height():
     assert CFG.swing_height_target == 0.10 and RewardCfg().scales.feet_clearance == -1.0  # on: the shipped stage 1
 
 
+def test_feet_edge_counts_the_feet_standing_on_a_rim():
+    at_edge = torch.tensor([[True, False, True, True], [False, False, False, False]])
+    torch.testing.assert_close(R._reward_feet_edge(make_state(feet_at_edge=at_edge), CFG), torch.tensor([3.0, 0.0]))
+    assert RewardCfg().scales.feet_edge == 0.0  # off: not in the paper's table
+
+
 def test_only_positive_rewards_clips_the_living_reward_and_still_charges_the_fall():
     """legged_gym's clip: a stalled robot's negative step becomes 0, so a fall (charged after the clip) never pays."""
     cfg = RewardCfg()  # the default
