@@ -69,11 +69,15 @@ def rise_ahead(heights, xy: torch.Tensor, rise: float, look: float, step: float)
     return torch.where(raised.any(dim=-1), first, torch.full_like(first, float("nan")))
 
 
-def drop_beside(heights, xy: torch.Tensor, radius: float) -> torch.Tensor:
-    """[...] how far (m) the ground falls within `radius` of each point xy [..., 2]: the ground under it minus the
-    lowest ground `radius` m away along +-x and +-y (0 on flat ground; a gap's depth at its edge)."""
-    off = radius * torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], device=xy.device, dtype=xy.dtype)
-    return heights(xy) - heights(xy[..., None, :] + off).amin(dim=-1)
+def cross_offsets(radius: float, device: str | torch.device = "cpu") -> torch.Tensor:
+    """[4, 2] `radius` m along +-x and +-y (drop_beside's probes; made once, not per step)."""
+    return radius * torch.tensor([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]], device=device)
+
+
+def drop_beside(heights, xy: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+    """[...] how far (m) the ground falls beside each point xy [..., 2]: the ground under it minus the lowest ground
+    at xy + each of `offsets` [K, 2] (0 on flat ground; a gap's depth at its edge)."""
+    return heights(xy) - heights(xy[..., None, :] + offsets).amin(dim=-1)
 
 
 def _ids_to_mask(env_ids: torch.Tensor, num_envs: int, device: torch.device) -> torch.Tensor:

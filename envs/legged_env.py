@@ -21,7 +21,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from configs.env import JOINT_NAMES, LeggedEnvCfg, TerminationCfg
-from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler, drop_beside
+from envs.heightmap import HeightMapSensor, PerceptionFailure, TerrainHeightSampler, cross_offsets, drop_beside
 from envs.randomization import DomainRandomizer
 from envs.rewards import RewardManager, RewardState
 from envs.rotations import quat_rotate_inverse, roll_pitch_yaw, wrap_to_pi, yaw_quat
@@ -124,8 +124,10 @@ class LeggedEnv(VecEnv):
         steps = int(round(self.cfg.rewards.swing_lookahead / 0.05))
         self._lookahead_offsets = torch.arange(steps + 1, device=self.device, dtype=torch.float32) * 0.05
         self.last_foot_xy = torch.zeros(n, 4, 2, **f32)
-        self._track_edges = "feet_edge" in self.rewards.scales  # feet at drop rims, only when weighted
         self.foot_speed_xy = torch.zeros(n, 4, **f32)
+        # feet on drop rims, read only when feet_edge is weighted
+        self._track_edges = "feet_edge" in self.rewards.scales
+        self._edge_offsets = cross_offsets(self.cfg.rewards.edge_radius, self.device)
 
     def _init_spaces(self) -> None:
         groups = {k: v.shape[1:] for k, v in self.obs.items()}
@@ -414,7 +416,7 @@ class LeggedEnv(VecEnv):
         `rewards.edge_drop` (it stands on a gap's or pit's rim; feet_edge)."""
         r = self.cfg.rewards
         contact = torch.norm(self.foot_forces, dim=2) > r.foot_contact_force
-        drop = drop_beside(self.heightmap_sensor.sampler.heights, self.foot_positions()[..., :2], r.edge_radius)
+        drop = drop_beside(self.heightmap_sensor.sampler.heights, self.foot_positions()[..., :2], self._edge_offsets)
         return contact & (drop > r.edge_drop)
 
     def foot_clearance(self, lookahead: bool = False) -> torch.Tensor:

@@ -367,14 +367,14 @@ def test_random_schedule_fraction_and_start():
 
 
 def test_drop_beside_is_how_far_the_ground_falls_within_the_radius():
-    from envs.heightmap import drop_beside
+    from envs.heightmap import cross_offsets, drop_beside
 
     def gap_and_step(xy):  # a 1 m deep gap over 1.0 <= x < 1.35, a 0.13 m riser down at y = 2
         x, y = xy[..., 0], xy[..., 1]
         return torch.where((x >= 1.0) & (x < 1.35), -1.0, torch.where(y >= 2.0, -0.13, 0.0))
 
     xy = torch.tensor([[0.97, 0.0], [0.90, 0.0], [1.38, 0.0], [0.5, 1.97], [0.5, 2.5]])
-    drop = drop_beside(gap_and_step, xy, radius=0.05)
+    drop = drop_beside(gap_and_step, xy, cross_offsets(0.05))
     torch.testing.assert_close(drop, torch.tensor([1.0, 0.0, 1.0, 0.13, 0.0]))  # a rise beside a point is no drop
 
 
