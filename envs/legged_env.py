@@ -231,7 +231,7 @@ class LeggedEnv(VecEnv):
     def _update_air_time(self) -> None:
         """legged_gym's swing timers: a contact counts if seen this step or the last (contact sensors flicker on
         uneven ground); a foot lands when it was in the air and is in contact now."""
-        contact = torch.norm(self.foot_forces, dim=2) > self.cfg.rewards.foot_contact_force
+        contact = self.foot_contact()
         self.in_contact = contact | self.last_contacts
         self.last_contacts = contact
         self.touchdown = (self.feet_air_time > 0.0) & self.in_contact
@@ -411,13 +411,15 @@ class LeggedEnv(VecEnv):
         """[N, 4, 3] world position of each foot sphere's centre (FL, FR, RL, RR)."""
         return self.sim.geom_xpos[:, self._foot_geom_ids]
 
+    def foot_contact(self) -> torch.Tensor:
+        """[N, 4] bool: each foot's contact force is above `rewards.foot_contact_force` this step."""
+        return torch.norm(self.foot_forces, dim=2) > self.cfg.rewards.foot_contact_force
+
     def feet_at_edge(self) -> torch.Tensor:
         """[N, 4] bool: the foot is in contact and the ground within `rewards.edge_radius` of it falls more than
         `rewards.edge_drop` (it stands on a gap's or pit's rim; feet_edge)."""
-        r = self.cfg.rewards
-        contact = torch.norm(self.foot_forces, dim=2) > r.foot_contact_force
         drop = drop_beside(self.heightmap_sensor.sampler.heights, self.foot_positions()[..., :2], self._edge_offsets)
-        return contact & (drop > r.edge_drop)
+        return self.foot_contact() & (drop > self.cfg.rewards.edge_drop)
 
     def foot_clearance(self, lookahead: bool = False) -> torch.Tensor:
         """[N, 4] gap (m) between each foot sphere's bottom and the ground right below it: 0 in stance, the lift in
