@@ -98,6 +98,13 @@ def tough_target(kind: str, terrain) -> float:
     return terrain.cfg.tile_size / 2  # the tile edge: past the last pillar of the spawn tile's belt
 
 
+def first_gap_target(terrain) -> float:
+    """x the base must reach to have crossed the spawn tile's first gap alone (the paper's "crossing the obstacle"
+    read as one gap; the protocol's success needs all of them, DESIGN "Protocols")."""
+    tile = terrain.tile(0, 0)
+    return tile.params["rings"][0] + tile.params["width"] + CLEARANCE
+
+
 def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, steps: int = 500) -> dict:
     rows = {}
     for kind, levels in PAPER_TOUGH.items():
@@ -116,6 +123,10 @@ def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, step
                 "trial_std": rates.std().item() if trials > 1 else 0.0, "paper_success_rate": paper / 100.0,
                 "faults": int(traj.reset.any(dim=0).sum().item()), "seconds": time.time() - start,
             }
+            if kind == "gap":  # where the robots are lost: at the first gap, or at a later one
+                first = metrics.tough_success(traj.x - traj.origin[:, 0], first_gap_target(env.terrain), traj.roll,
+                                              traj.pitch, traj.reset)
+                rows[f"{kind} {level}"]["first_gap_rate"] = metrics.trial_rates(first, trials).mean().item()
             print(f"[eval] tough {kind} {level}: {100 * rows[f'{kind} {level}']['success_rate']:.1f} % "
                   f"(paper {paper} %)", flush=True)
             del env

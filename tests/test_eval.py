@@ -17,7 +17,7 @@ import torch
 from configs import terrain as layouts
 from mbc_rl import metrics
 from mbc_rl.card import card_name
-from mbc_rl.eval import CLEARANCE, PAPER_COMPARISON, main as eval_main, tough_target
+from mbc_rl.eval import CLEARANCE, PAPER_COMPARISON, first_gap_target, main as eval_main, tough_target
 from mbc_rl.rollout import make_protocol_env, rollout
 
 DT = 0.02
@@ -156,6 +156,7 @@ def test_tough_targets_come_from_the_generated_tiles():
 
     gap = Terrain(layouts.gap(0.65))
     assert tough_target("gap", gap) == pytest.approx(2.5 + 0.65 + CLEARANCE)  # rings at 1.0 and 2.5 m
+    assert first_gap_target(gap) == pytest.approx(1.0 + 0.65 + CLEARANCE)
     pit = Terrain(layouts.pit(0.5))
     assert tough_target("pit", pit) == pytest.approx(1.0 + 0.5 + 1.0 + CLEARANCE)  # trench 1.5 .. 2.5 m
     assert tough_target("pillars", Terrain(layouts.pillars(0.7, 1.3))) == 4.0
@@ -195,6 +196,9 @@ def test_both_protocols_end_to_end_on_a_tiny_setup(tiny_evals):
     assert saved["layouts"]["up"]["success_ci95"] == [0.0, pytest.approx(0.6576, abs=1e-4)]  # 0 of 2 robots
     assert "| up | 0.0 % | 0-66 % | " in md and "95 % interval (2 robots)" in md
     assert len(tough["rows"]) == 12 and all(len(r["trial_rates"]) == 2 for r in tough["rows"].values())
+    gaps = [r for r in tough["rows"].values() if r["terrain"] == "gap"]  # where robots are lost: the first gap alone
+    assert len(gaps) == 4 and all(r["success_rate"] <= r["first_gap_rate"] <= 1.0 for r in gaps)
+    assert not any("first_gap_rate" in r for r in tough["rows"].values() if r["terrain"] != "gap")
     md = (tmp_path / "eval_tough.md").read_text()
     assert "| 0.35 m | 0.0 % (sd 0.0) | 99.3 % | 0.30 m |" in md and "size 0.7, distance 1.3" in md
 
