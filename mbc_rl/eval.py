@@ -105,10 +105,30 @@ def first_gap_target(terrain) -> float:
     return tile.params["rings"][0] + tile.params["width"] + CLEARANCE
 
 
-def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, steps: int = 500) -> dict:
-    rows = {}
+def row_name(kind: str, level) -> str:
+    """A setting as `--rows` names it: gap:0.35, pit:0.3, pillars:0.5/1.5."""
+    return f"{kind}:{'/'.join(f'{v:g}' for v in level) if kind == 'pillars' else f'{level:g}'}"
+
+
+def pick_rows(names: list[str] | None) -> set[str]:
+    """The settings `--rows` names (all twelve when None); an unknown name stops with the valid ones."""
+    valid = [row_name(kind, level) for kind, levels in PAPER_TOUGH.items() for level, _ in levels]
+    if names is None:
+        return set(valid)
+    unknown = [n for n in names if n not in valid]
+    if unknown or not names:
+        raise SystemExit(f"[eval] --rows {','.join(names)}: unknown {unknown or 'none given'}; valid: {','.join(valid)}")
+    return set(names)
+
+
+def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, steps: int = 500,
+              row_names: list[str] | None = None) -> dict:
+    """The twelve settings, or `row_names` alone (a spot check: the table shows the others as not run)."""
+    rows, wanted = {}, pick_rows(row_names)
     for kind, levels in PAPER_TOUGH.items():
         for level, paper in levels:
+            if row_name(kind, level) not in wanted:
+                continue
             start = time.time()
             env = make_protocol_env(setup.task, trials * envs_per_trial, setup.device, tough_layout(kind, level),
                                     steps, overrides=setup.overrides)
@@ -137,16 +157,17 @@ def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, step
 def tough_markdown(result: dict) -> str:
     cells = {}
     for row in result["rows"].values():
-        ours = f"{100 * row['success_rate']:.1f} % (sd {100 * row['trial_std']:.1f})"
-        cells.setdefault(row["terrain"], []).append((row["level"], ours, f"{100 * row['paper_success_rate']:.1f} %"))
+        level = tuple(row["level"]) if row["terrain"] == "pillars" else row["level"]  # a JSON list read back
+        cells.setdefault(row["terrain"], {})[level] = f"{100 * row['success_rate']:.1f} % (sd {100 * row['trial_std']:.1f})"
     label = {"gap": lambda v: f"{v:.2f} m", "pit": lambda v: f"{v:.2f} m",
              "pillars": lambda v: f"size {v[0]}, distance {v[1]}"}
     lines = ["| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |", "|---" * 9 + "|"]
     for i in range(4):
         parts = []
         for kind in ("gap", "pit", "pillars"):
-            level, ours, paper = cells[kind][i]
-            parts += [label[kind](tuple(level) if kind == "pillars" else level), ours, paper]
+            level, paper = PAPER_TOUGH[kind][i]
+            ours = cells.get(kind, {}).get(tuple(level) if kind == "pillars" else level, "not run")
+            parts += [label[kind](level), ours, f"{paper:.1f} %"]
         lines.append("| " + " | ".join(parts) + " |")
     return "\n".join(lines)
 
@@ -357,6 +378,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--layouts", type=lambda v: [n.strip() for n in v.split(",") if n.strip()], default=None,
                    metavar="NAME,NAME", help="perception-failure: run only these of " + ",".join(FAILURE_LAYOUTS)
                    + " (e.g. one layout at the paper's 1048 robots on the CPU; the comparison row needs all three)")
+    p.add_argument("--rows", type=lambda v: [n.strip() for n in v.split(",") if n.strip()], default=None,
+                   metavar="NAME,NAME", help="tough: run only these settings, e.g. gap:0.35,pit:0.3,pillars:0.5/1.5 "
+                   "(a spot check on the CPU; RESULTS takes only the whole protocol)")
     p.add_argument("--join", nargs="+", type=Path, default=None, metavar="PART.json",
                    help="perception-failure: join --layouts runs of one file (e.g. three layouts run side by side) "
                    "into the whole protocol's JSON and page in --out; runs nothing")
@@ -374,6 +398,9 @@ def main(argv: list[str] | None = None) -> dict:
     if args.layouts is not None and (args.protocol != "perception-failure" or args.methods is not None):
         raise SystemExit("[eval] --layouts picks perception-failure layouts of one controller (fix: --protocol "
                          "perception-failure, without --methods)")
+    if args.rows is not None and args.protocol != "tough":
+        raise SystemExit("[eval] --rows picks tough settings (fix: --protocol tough, or --layouts for "
+                         "perception-failure)")
     if args.methods is not None:
         return main_methods(args, argv)
     if args.join:
@@ -385,7 +412,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"[eval] {args.protocol} with {controller.source} on {args.device}", flush=True)
     start = time.time()
     if args.protocol == "tough":
-        result = run_tough(setup, args.trials, args.envs_per_trial, args.steps or 500)
+        result = run_tough(setup, args.trials, args.envs_per_trial, args.steps or 500, args.rows)
     else:
         result = run_perception_failure(setup, args.num_envs, args.steps or 1000, args.layouts)
     command = shlex.join(["python", "-m", "mbc_rl.eval", *(sys.argv[1:] if argv is None else argv)])

@@ -24,7 +24,7 @@ import os
 from pathlib import Path
 
 from mbc_rl.controller import BLIND_ONLY
-from mbc_rl.eval import perception_failure_markdown, tough_markdown
+from mbc_rl.eval import PAPER_TOUGH, perception_failure_markdown, tough_markdown
 from mbc_rl.png import write_palette_png
 
 MANIFEST = Path("resources/policies/go2_mbc/manifest.json")
@@ -47,6 +47,14 @@ def read_json(path: Path, what: str) -> dict:
     if not path.is_file():
         raise SystemExit(f"[results] no {what} at {path} (fix: {FIXES[what]})")
     return json.loads(path.read_text())
+
+
+def whole_tough(result: dict, path: Path) -> dict:
+    """A `--rows` spot check is not the protocol: the page takes only all twelve settings."""
+    if result.get("protocol") == "tough" and len(result["rows"]) != sum(len(v) for v in PAPER_TOUGH.values()):
+        raise SystemExit(f"[results] {path} holds {len(result['rows'])} of the tough protocol's settings (a --rows "
+                         f"spot check): rerun it without --rows (fix: {FIXES['tough evaluation']})")
+    return result
 
 
 def controller_section(manifest: dict) -> list[str]:
@@ -79,7 +87,7 @@ def paper_scale_section(paths: list[Path], shipped: Path = SHIPPED) -> list[str]
              "x 100 robots per tough setting) on the shipped file; the other sections are `make results`' smaller CPU "
              "runs.", ""]
     for path in paths:
-        result = read_json(path, "paper-scale evaluation")
+        result = whole_tough(read_json(path, "paper-scale evaluation"), path)
         if result.get("checkpoint_sha256") != sha:
             raise SystemExit(f"[results] {path} is an evaluation of another file than {shipped} (its bytes differ, or "
                              f"the JSON predates checkpoint_sha256): rerun it on the shipped file (fix: "
@@ -145,7 +153,7 @@ def write_results(eval_dir: Path, play_dirs: list[Path], curves: list[Path], out
                   methods_table: Path | None = None, blind_eval: Path | None = None,
                   paper_scale: list[Path] = ()) -> str:
     manifest = read_json(manifest_path, "manifest")
-    tough = read_json(eval_dir / "eval_tough.json", "tough evaluation")
+    tough = whole_tough(read_json(eval_dir / "eval_tough.json", "tough evaluation"), eval_dir / "eval_tough.json")
     failure = read_json(eval_dir / "eval_perception_failure.json", "perception-failure evaluation")
     out.parent.mkdir(parents=True, exist_ok=True)
     (out.parent / "figures").mkdir(exist_ok=True)

@@ -235,9 +235,29 @@ def test_join_makes_layout_parts_the_whole_protocol_and_refuses_parts_of_differe
         eval_main(["--protocol", "perception-failure", "--join", str(paths[0]), "--out", str(tmp_path)])
 
 
+def test_rows_runs_only_the_named_tough_settings_and_the_page_refuses_them(tiny_evals, tmp_path, one_thread):
+    from scripts.write_results import paper_scale_section
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        part = eval_main(["--protocol", "tough", "--random-init", "--trials", "2", "--envs-per-trial", "1",
+                          "--steps", "10", "--rows", "gap:0.45,pillars:0.5/1.5", "--out", str(tmp_path), *TINY])
+    assert list(part["rows"]) == ["gap 0.45", "pillars (0.5, 1.5)"]
+    full = tiny_evals[2]["rows"]  # a spot check reads as the same setting inside the whole protocol
+    assert all(part["rows"][k]["trial_rates"] == full[k]["trial_rates"] for k in part["rows"])
+    md = (tmp_path / "eval_tough.md").read_text()
+    assert "| 0.35 m | not run | 99.3 % | 0.30 m | not run |" in md and "| 0.45 m | 0.0 % (sd 0.0) | 98.3 % |" in md
+    shipped = tmp_path / "stage2.pt"
+    shipped.write_bytes(b"weights")
+    (tmp_path / "part.json").write_text(json.dumps({**part, "checkpoint_sha256": hashlib.sha256(b"weights").hexdigest()}))
+    with pytest.raises(SystemExit, match="holds 2 of the tough protocol's settings"):
+        paper_scale_section([tmp_path / "part.json"], shipped)
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--protocol", "perception-failure", "--layouts", "up,sideways"], "valid: up,down,discrete"),
     (["--protocol", "tough", "--layouts", "up"], "fix: --protocol perception-failure"),
+    (["--protocol", "tough", "--rows", "gap:0.4"], "valid: gap:0.35,gap:0.45"),
+    (["--protocol", "perception-failure", "--rows", "gap:0.35"], "fix: --protocol tough"),
 ])
 def test_bad_layouts_name_the_valid_ones_or_the_fix(argv, message, tmp_path, one_thread):
     with pytest.raises(SystemExit, match=message):
