@@ -117,7 +117,8 @@ def pick_rows(names: list[str] | None) -> set[str]:
         return set(valid)
     unknown = [n for n in names if n not in valid]
     if unknown or not names:
-        raise SystemExit(f"[eval] --rows {','.join(names)}: unknown {unknown or 'none given'}; valid: {','.join(valid)}")
+        raise SystemExit(f"[eval] --rows {','.join(names)}: unknown {unknown or 'none given'}; "
+                         f"valid: {','.join(valid)}")
     return set(names)
 
 
@@ -158,7 +159,8 @@ def tough_markdown(result: dict) -> str:
     cells = {}
     for row in result["rows"].values():
         level = tuple(row["level"]) if row["terrain"] == "pillars" else row["level"]  # a JSON list read back
-        cells.setdefault(row["terrain"], {})[level] = f"{100 * row['success_rate']:.1f} % (sd {100 * row['trial_std']:.1f})"
+        ours = f"{100 * row['success_rate']:.1f} % (sd {100 * row['trial_std']:.1f})"
+        cells.setdefault(row["terrain"], {})[level] = ours
     label = {"gap": lambda v: f"{v:.2f} m", "pit": lambda v: f"{v:.2f} m",
              "pillars": lambda v: f"size {v[0]}, distance {v[1]}"}
     lines = ["| Gap | ours | paper | Pit | ours | paper | Pillar | ours | paper |", "|---" * 9 + "|"]

@@ -248,7 +248,8 @@ def test_rows_runs_only_the_named_tough_settings_and_the_page_refuses_them(tiny_
     assert "| 0.35 m | not run | 99.3 % | 0.30 m | not run |" in md and "| 0.45 m | 0.0 % (sd 0.0) | 98.3 % |" in md
     shipped = tmp_path / "stage2.pt"
     shipped.write_bytes(b"weights")
-    (tmp_path / "part.json").write_text(json.dumps({**part, "checkpoint_sha256": hashlib.sha256(b"weights").hexdigest()}))
+    sha = hashlib.sha256(b"weights").hexdigest()
+    (tmp_path / "part.json").write_text(json.dumps({**part, "checkpoint_sha256": sha}))
     with pytest.raises(SystemExit, match="holds 2 of the tough protocol's settings"):
         paper_scale_section([tmp_path / "part.json"], shipped)
 
