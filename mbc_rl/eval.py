@@ -92,17 +92,18 @@ def tough_target(kind: str, terrain) -> float:
     """x from the tile centre the base must reach (the tile's parameters as generated)."""
     tile = terrain.tile(0, 0)
     if kind == "gap":
-        return tile.params["rings"][-1] + tile.params["width"] + CLEARANCE
+        return gap_crossed_x(terrain, ring=-1)
     if kind == "pit":
         return tile.params["outer"] + CLEARANCE
     return terrain.cfg.tile_size / 2  # the tile edge: past the last pillar of the spawn tile's belt
 
 
-def first_gap_target(terrain) -> float:
-    """x the base must reach to have crossed the spawn tile's first gap alone (the paper's "crossing the obstacle"
-    read as one gap; the protocol's success needs all of them, DESIGN "Protocols")."""
+def gap_crossed_x(terrain, ring: int) -> float:
+    """x the base must reach to be across the spawn tile's gap `ring` (-1: the last, the protocol's target; 0: the
+    first alone, the paper's "crossing the obstacle" read as one gap)."""
     tile = terrain.tile(0, 0)
-    return tile.params["rings"][0] + tile.params["width"] + CLEARANCE
+    return tile.params["rings"][ring] + tile.params["width"] + CLEARANCE
+
 
 
 def row_name(kind: str, level) -> str:
@@ -134,8 +135,8 @@ def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, step
             env = make_protocol_env(setup.task, trials * envs_per_trial, setup.device, tough_layout(kind, level),
                                     steps, overrides=setup.overrides)
             traj = rollout(env, setup.controller, steps)
-            target = tough_target(kind, env.terrain)
-            success = metrics.tough_success(traj.x - traj.origin[:, 0], target, traj.roll, traj.pitch, traj.reset,
+            target, x = tough_target(kind, env.terrain), traj.x - traj.origin[:, 0]
+            success = metrics.tough_success(x, target, traj.roll, traj.pitch, traj.reset,
                                             collision=traj.collision if kind == "pillars" else None)
             rates = metrics.trial_rates(success, trials)
             rows[f"{kind} {level}"] = {
@@ -145,8 +146,7 @@ def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, step
                 "faults": int(traj.reset.any(dim=0).sum().item()), "seconds": time.time() - start,
             }
             if kind == "gap":  # where the robots are lost: at the first gap, or at a later one
-                first = metrics.tough_success(traj.x - traj.origin[:, 0], first_gap_target(env.terrain), traj.roll,
-                                              traj.pitch, traj.reset)
+                first = metrics.tough_success(x, gap_crossed_x(env.terrain, ring=0), traj.roll, traj.pitch, traj.reset)
                 rows[f"{kind} {level}"]["first_gap_rate"] = metrics.trial_rates(first, trials).mean().item()
             print(f"[eval] tough {kind} {level}: {100 * rows[f'{kind} {level}']['success_rate']:.1f} % "
                   f"(paper {paper} %)", flush=True)

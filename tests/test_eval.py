@@ -17,7 +17,7 @@ import torch
 from configs import terrain as layouts
 from mbc_rl import metrics
 from mbc_rl.card import card_name
-from mbc_rl.eval import CLEARANCE, PAPER_COMPARISON, first_gap_target, main as eval_main, tough_target
+from mbc_rl.eval import CLEARANCE, PAPER_COMPARISON, gap_crossed_x, main as eval_main, tough_target
 from mbc_rl.rollout import make_protocol_env, rollout
 
 DT = 0.02
@@ -156,7 +156,7 @@ def test_tough_targets_come_from_the_generated_tiles():
 
     gap = Terrain(layouts.gap(0.65))
     assert tough_target("gap", gap) == pytest.approx(2.5 + 0.65 + CLEARANCE)  # rings at 1.0 and 2.5 m
-    assert first_gap_target(gap) == pytest.approx(1.0 + 0.65 + CLEARANCE)
+    assert gap_crossed_x(gap, ring=0) == pytest.approx(1.0 + 0.65 + CLEARANCE)
     pit = Terrain(layouts.pit(0.5))
     assert tough_target("pit", pit) == pytest.approx(1.0 + 0.5 + 1.0 + CLEARANCE)  # trench 1.5 .. 2.5 m
     assert tough_target("pillars", Terrain(layouts.pillars(0.7, 1.3))) == 4.0
