@@ -105,7 +105,6 @@ def gap_crossed_x(terrain, ring: int) -> float:
     return tile.params["rings"][ring] + tile.params["width"] + CLEARANCE
 
 
-
 def row_name(kind: str, level) -> str:
     """A setting as `--rows` names it: gap:0.35, pit:0.3, pillars:0.5/1.5."""
     return f"{kind}:{'/'.join(f'{v:g}' for v in level) if kind == 'pillars' else f'{level:g}'}"
