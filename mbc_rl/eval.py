@@ -135,14 +135,16 @@ def run_tough(setup: EvalSetup, trials: int = 4, envs_per_trial: int = 100, step
                                     steps, overrides=setup.overrides)
             traj = rollout(env, setup.controller, steps)
             target, x = tough_target(kind, env.terrain), traj.x - traj.origin[:, 0]
-            success = metrics.tough_success(x, target, traj.roll, traj.pitch, traj.reset,
+            outcome = metrics.tough_outcome(x, target, traj.roll, traj.pitch, traj.reset,
                                             collision=traj.collision if kind == "pillars" else None)
-            rates = metrics.trial_rates(success, trials)
+            rates = metrics.trial_rates(outcome == 0, trials)
+            counts = torch.bincount(outcome, minlength=len(metrics.TOUGH_OUTCOMES)).tolist()
             rows[f"{kind} {level}"] = {
                 "terrain": kind, "level": level, "target_x_m": target,
                 "success_rate": rates.mean().item(), "trial_rates": rates.tolist(),
                 "trial_std": rates.std().item() if trials > 1 else 0.0, "paper_success_rate": paper / 100.0,
                 "faults": int(traj.reset.any(dim=0).sum().item()), "seconds": time.time() - start,
+                "outcomes": dict(zip(metrics.TOUGH_OUTCOMES, counts)),  # robots per outcome: why the rest failed
             }
             if kind == "gap":  # where the robots are lost: at the first gap, or at a later one
                 first = metrics.tough_success(x, gap_crossed_x(env.terrain, ring=0), traj.roll, traj.pitch, traj.reset)

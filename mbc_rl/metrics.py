@@ -108,12 +108,25 @@ def perception_failure_metrics(x: torch.Tensor, roll: torch.Tensor, pitch: torch
 FAILURE_CAUSES = ("none", "tilt", "stuck", "fault")
 
 
+TOUGH_OUTCOMES = ("success", "tilt", "collision", "fault", "short")  # short: healthy, but not there in time
+
+
+def tough_outcome(progress: torch.Tensor, target: float, roll: torch.Tensor, pitch: torch.Tensor,
+                  reset: torch.Tensor, collision: torch.Tensor | None = None) -> torch.Tensor:
+    """Tough-terrain result per robot [N], an index into TOUGH_OUTCOMES: success when `progress` (x from the tile
+    centre) reached `target` before any fall, reset or (pillars) body collision; else what ended it first (a reset
+    before a tilt before a collision at one step), or "short" when nothing did and the run ran out first."""
+    tilt, fault = first_true(tilted(roll, pitch)), first_true(reset)
+    hit = first_true(collision) if collision is not None else torch.full_like(tilt, progress.shape[0])
+    fail = torch.minimum(torch.minimum(tilt, fault), hit)
+    cause = torch.where(fail == fault, 3, torch.where(fail == tilt, 1, 2))
+    return torch.where(first_true(progress >= target) < fail, 0, torch.where(fail == progress.shape[0], 4, cause))
+
+
 def tough_success(progress: torch.Tensor, target: float, roll: torch.Tensor, pitch: torch.Tensor,
                   reset: torch.Tensor, collision: torch.Tensor | None = None) -> torch.Tensor:
-    """Tough-terrain success per robot [N]: `progress` (x from the tile centre) reached `target` before any fall,
-    reset, or (pillars) body collision."""
-    fail = failure_step(roll, pitch, reset, collision=collision)
-    return reached_before_failure(progress, target, fail)
+    """Tough-terrain success per robot [N] (`tough_outcome` 0)."""
+    return tough_outcome(progress, target, roll, pitch, reset, collision) == 0
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:

@@ -106,6 +106,21 @@ def test_tough_success_needs_the_target_before_any_failure():
     assert not metrics.tough_success(x, 6.0, roll, pitch, reset).any()  # never gets there in time
 
 
+def test_tough_outcome_names_what_ended_each_run():
+    steps = 300
+    x = walk(steps=steps, n=5) - 0.5  # the target 3.0 m is reached at step 175
+    roll, pitch, reset = flat_attitude(steps, 5)
+    collision = torch.zeros(steps + 1, 5, dtype=torch.bool)
+    pitch[170:, 1] = 1.5  # falls just before the target
+    collision[100, 2] = True  # hits a pillar on the way
+    reset[50:, 3] = True  # a simulator fault
+    x[:, 4] = x[:, 4].clamp(max=2.0)  # healthy, but held short of the target
+    names = [metrics.TOUGH_OUTCOMES[int(i)] for i in metrics.tough_outcome(x, 3.0, roll, pitch, reset, collision)]
+    assert names == ["success", "tilt", "collision", "fault", "short"]
+    pitch[50:, 3] = 1.5  # a tilt at the fault's step: the fault is named
+    assert metrics.TOUGH_OUTCOMES[int(metrics.tough_outcome(x, 3.0, roll, pitch, reset, collision)[3])] == "fault"
+
+
 def test_trials_interleave_the_robots_and_average():
     success = torch.tensor([True, False, True, True, False, False, True, False])  # robot i in trial i % 4
     rates = metrics.trial_rates(success, 4)
