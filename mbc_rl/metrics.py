@@ -120,8 +120,8 @@ def tough_outcome(progress: torch.Tensor, target: float, roll: torch.Tensor, pit
     hit = first_true(collision) if collision is not None else torch.full_like(tilt, progress.shape[0])
     fail = torch.minimum(torch.minimum(tilt, fault), hit)
     cause = torch.where(fail == fault, 3, torch.where(fail == tilt, 1, 2))
-    short = torch.where(fail == progress.shape[0], 4, cause)
-    return torch.where(reached_before_failure(progress, target, fail), 0, short)
+    ended = torch.where(fail == progress.shape[0], 4, cause)  # why a robot that missed the target missed it
+    return torch.where(reached_before_failure(progress, target, fail), 0, ended)
 
 
 def tough_success(progress: torch.Tensor, target: float, roll: torch.Tensor, pitch: torch.Tensor,
